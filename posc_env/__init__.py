@@ -1,0 +1,55 @@
+"""posc_env: robust positive consensus of heterogeneous positive multi-agent systems.
+
+Quick start::
+
+    import posc_env
+    env = posc_env.parallel_env(dt=0.1, max_cycles=3000)
+    obs, infos = env.reset(seed=0)
+    while env.agents:
+        actions = {a: env.action_space(a).sample() for a in env.agents}
+        obs, rewards, terminations, truncations, infos = env.step(actions)
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from pettingzoo.utils import wrappers
+from pettingzoo.utils.conversions import parallel_to_aec
+
+from .env import PositiveConsensusEnv
+from .errors import DesignError, ValidationError
+from .rollout import Rollout, rollout
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "DesignError",
+    "PositiveConsensusEnv",
+    "Rollout",
+    "ValidationError",
+    "env",
+    "parallel_env",
+    "raw_env",
+    "rollout",
+]
+
+
+def parallel_env(**kwargs: Any) -> PositiveConsensusEnv:
+    """The ParallelEnv (see :class:`PositiveConsensusEnv` for every keyword argument)."""
+    return PositiveConsensusEnv(**kwargs)
+
+
+def raw_env(**kwargs: Any):
+    """The AEC env without wrappers (``parallel_to_aec`` of :func:`parallel_env`)."""
+    return parallel_to_aec(PositiveConsensusEnv(**kwargs))
+
+
+def env(**kwargs: Any):
+    """The AEC env, wrapped in PettingZoo's ``OrderEnforcingWrapper``.
+
+    ``ClipOutOfBoundsWrapper`` is left out on purpose: the env clips finite out-of-range
+    actions itself and reports it in ``infos[agent]["action_clipped"]``, and a NaN action must
+    reach the env to raise its ``ValueError`` naming the agent.
+    """
+    return wrappers.OrderEnforcingWrapper(raw_env(**kwargs))

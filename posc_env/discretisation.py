@@ -1,0 +1,128 @@
+"""Exact zero-order-hold discretisation of positive linear systems.
+
+For ``x' = A x + B u + D d(t)`` with ``u`` held constant over a step of length ``h``::
+
+    x(t + h) = Ad x(t) + Bd u + ∫_0^h e^{A (h - s)} D d(t + s) ds,
+    Ad = e^{A h},  Bd = ∫_0^h e^{A s} ds B.
+
+Both come from one matrix exponential of the augmented matrix ``[[A, B], [0, 0]]`` (Van Loan).
+For a Metzler ``A`` and ``B >= 0`` they are nonnegative; entries that come out negative by
+round-off (at most ``ROUNDOFF`` in magnitude) are set to zero, anything larger is an error.
+
+The disturbance integral is exact for the closed forms of :mod:`posc_env.disturbance`: on a piece
+where ``d(t + s) = alpha + beta sin(w (t+s)) + gamma cos(w (t+s))``, the integral is
+``J0 alpha + (sin(wt) Jc + cos(wt) Js) beta + (cos(wt) Jc - sin(wt) Js) gamma`` with
+
+    J0 = ∫_0^h e^{A(h-s)} D ds,  Jc = ∫_0^h e^{A(h-s)} D cos(w s) ds,
+    Js = ∫_0^h e^{A(h-s)} D sin(w s) ds,
+
+all read off one exponential of an augmented matrix with a cosine/sine oscillator and a
+constant channel. For a callable
+``d`` the integral is Gauss--Legendre quadrature with ``QUAD_NODES`` nodes per step (exact for
+``d`` polynomial of degree ``2 QUAD_NODES - 1`` on the step).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.linalg import expm
+
+from .errors import ValidationError
+from .validation import Array
+
+#: Largest negative round-off tolerated (and zeroed) in a matrix that must be nonnegative.
+ROUNDOFF = 1e-12
+#: Gauss--Legendre nodes per step for callable disturbances.
+QUAD_NODES = 4
+
+
+def clip_roundoff(M: Array, what: str) -> Array:
+    """Zero negative round-off in a matrix that is nonnegative in exact arithmetic."""
+    scale = max(1.0, float(np.abs(M).max(initial=0.0)))
+    low = float(M.min(initial=0.0))
+    if low < -ROUNDOFF * scale:
+        raise ValidationError(f"{what}: entry {low:g} is negative beyond round-off")
+    return np.where(M < 0, 0.0, M)
+
+
+def zoh(A: Array, B: Array, h: float) -> tuple[Array, Array]:
+    """Exact ZOH pair ``(Ad, Bd)`` for step ``h``.
+
+    Parameters
+    ----------
+    A : (n, n) array_like
+        Metzler state matrix.
+    B : (n, m) array_like
+        Nonnegative input matrix.
+    h : float
+        Step length in seconds.
+
+    Returns
+    -------
+    Ad : (n, n) ndarray
+    Bd : (n, m) ndarray
+    """
+    n, m = B.shape
+    M = np.zeros((n + m, n + m))
+    M[:n, :n] = A
+    M[:n, n:] = B
+    E = expm(M * h)
+    return clip_roundoff(E[:n, :n], "e^{Ah}"), clip_roundoff(E[:n, n:], "Bd")
+
+
+def disturbance_kernels(A: Array, D: Array, h: float, omega: float) -> tuple[Array, Array, Array]:
+    """``(J0, Jc, Js)`` of the module docstring, each of shape (n, q).
+
+    ``J0`` is nonnegative; ``Jc`` and ``Js`` are not in general (they weight a sinusoid).
+    """
+    n, q = D.shape
+    c, s, o = n, n + q, n + 2 * q  # channels: cos, sin, constant
+    M = np.zeros((n + 3 * q, n + 3 * q))
+    M[:n, :n] = A
+    M[:n, c:s] = D  # x' = A x + D (cos channel + constant channel)
+    M[:n, o:] = D
+    M[c:s, s:o] = -omega * np.eye(q)  # c' = -w s
+    M[s:o, c:s] = omega * np.eye(q)  # s' = w c
+    E = expm(M * h)
+    # Column blocks are responses to a unit initial channel: c(0)=I gives cos, s(0)=I gives
+    # c = -sin, o(0)=I gives the constant.
+    Jc = E[:n, c:s]
+    Js = -E[:n, s:o]
+    J0 = clip_roundoff(E[:n, o:], "∫e^{As}ds D")
+    return J0, Jc, Js
+
+
+def quadrature_kernels(
+    A: Array, D: Array, h: float, nodes: int = QUAD_NODES
+) -> tuple[Array, Array]:
+    """Gauss--Legendre rule for ``∫_0^h e^{A(h-s)} D d(t+s) ds``.
+
+    Returns
+    -------
+    offsets : (nodes,) ndarray
+        Sample offsets ``s_k`` in ``(0, h)``.
+    weights : (nodes, n, q) ndarray
+        ``w_k e^{A (h - s_k)} D`` (nonnegative), so the integral is
+        ``sum_k weights[k] @ d(t + s_k)``.
+    """
+    x, w = np.polynomial.legendre.leggauss(nodes)
+    s = 0.5 * h * (x + 1.0)
+    wk = 0.5 * h * w
+    mats = np.stack(
+        [
+            clip_roundoff(expm(A * (h - sk)), "e^{Ah}") @ D * wkk
+            for sk, wkk in zip(s, wk, strict=True)
+        ]
+    )
+    return s, mats
+
+
+def consensus_exponential(laplacian: Array, mu: float, h: float) -> Array:
+    """``e^{-mu L h}`` for a symmetric Laplacian, by its eigendecomposition (nonnegative).
+
+    The generator ``W' = W A0^T - mu L W`` (rows ``w_i^T``) has the exact solution
+    ``W(t + h) = e^{-mu L h} W(t) e^{A0^T h}`` because ``I (x) A0`` and ``L (x) I`` commute.
+    """
+    lam, V = np.linalg.eigh(laplacian)
+    E = (V * np.exp(-mu * h * lam)) @ V.T
+    return clip_roundoff(E, "e^{-mu L h}")

@@ -1,0 +1,182 @@
+"""The simulation engine: all agents, the reference generator and the pattern, stepped exactly.
+
+Pure numpy, no PettingZoo (MPE2's engine/scenario split). The stacked agent state ``x`` is the
+concatenation of the ``x_i`` (block-diagonal dynamics; agents never interact physically), the
+generator state is ``W`` with rows ``w_i^T`` (shape (N, n0)), and ``x0`` is the pattern state
+``x_0(t) = e^{A0 t} x_00``.
+
+One :meth:`Engine.step` advances all three over ``[t, t + h]`` with the input held constant
+(zero-order hold). The step is split at every disturbance breakpoint (agents) and at every
+switching instant of the topology (generator), and each piece uses exact matrix exponentials
+(:mod:`posc_env.discretisation`). Matrices are cached per piece length.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+
+from .discretisation import consensus_exponential, disturbance_kernels, quadrature_kernels, zoh
+from .disturbance import Disturbance
+from .scenario import Scenario
+from .topology import TIME_TOL, Schedule
+from .validation import Array
+
+#: Stacked systems with more states than this are stepped with sparse block-diagonal matrices.
+SPARSE_ABOVE = 256
+
+
+def _key(h: float) -> float:
+    return round(h, 12)
+
+
+def block_diag(mats: list[Array], sparse: bool) -> Any:
+    """Block-diagonal matrix of ``mats`` (CSR when ``sparse``)."""
+    if sparse:
+        return sp.block_diag(mats, format="csr")
+    rows = sum(m.shape[0] for m in mats)
+    cols = sum(m.shape[1] for m in mats)
+    out = np.zeros((rows, cols))
+    r = c = 0
+    for m in mats:
+        out[r : r + m.shape[0], c : c + m.shape[1]] = m
+        r += m.shape[0]
+        c += m.shape[1]
+    return out
+
+
+class Engine:
+    """Exact sampled-data simulation of a scenario's agents, generator and pattern.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    disturbance : Disturbance
+        The disturbance acting on the agents (``scenario.disturbance`` or an override).
+    """
+
+    def __init__(self, scenario: Scenario, disturbance: Disturbance) -> None:
+        self.scenario = scenario
+        self.disturbance = disturbance
+        agents = scenario.agents
+        self.n = np.array([a.n for a in agents])
+        self.m = np.array([a.m for a in agents])
+        self.x_start = np.concatenate([[0], np.cumsum(self.n)]).astype(int)
+        self.u_start = np.concatenate([[0], np.cumsum(self.m)]).astype(int)
+        self.sparse = int(self.n.sum()) > SPARSE_ABOVE
+        self.C = block_diag([a.C for a in agents], self.sparse)
+        self.A0 = scenario.pattern.A0
+        self.C0 = scenario.pattern.C0
+        self.mu = scenario.generator_gain
+        self.laplacians = [g.laplacian for g in scenario.graphs]
+        # Agents of identical dynamics share their exponentials.
+        self._type_of = np.zeros(len(agents), dtype=int)
+        for k, group in enumerate(scenario.agent_types()):
+            self._type_of[group] = k
+        self._types = [agents[g[0]] for g in scenario.agent_types()]
+        self._agent_cache: dict[float, tuple[Any, ...]] = {}
+        self._gen_cache: dict[tuple[int, float], Array] = {}
+        self._pat_cache: dict[float, Array] = {}
+
+    # --- cached discrete matrices -------------------------------------------------------------
+
+    def agent_matrices(self, h: float) -> tuple[Any, ...]:
+        """``(Ad, Bd, J0, Jc, Js)`` or ``(Ad, Bd, offsets, weights)`` of the stacked agents."""
+        key = _key(h)
+        hit = self._agent_cache.get(key)
+        if hit is not None:
+            return hit
+        dist = self.disturbance
+        per_type = []
+        for a in self._types:
+            Ad, Bd = zoh(a.A, a.B, h)
+            if dist.is_zero:
+                extra: tuple[Any, ...] = ()
+            elif dist.exact:
+                extra = disturbance_kernels(a.A, a.D, h, dist.omega)
+            else:
+                extra = quadrature_kernels(a.A, a.D, h)
+            per_type.append((Ad, Bd, *extra))
+        stacked = [
+            block_diag([per_type[k][j] for k in self._type_of], self.sparse) for j in range(2)
+        ]
+        if dist.is_zero:
+            out: tuple[Any, ...] = (*stacked, None)
+        elif dist.exact:
+            out = (
+                *stacked,
+                *(np.vstack([per_type[k][j] for k in self._type_of]) for j in range(2, 5)),
+            )
+        else:
+            offsets = per_type[0][2]
+            weights = np.concatenate([per_type[k][3] for k in self._type_of], axis=1)
+            out = (*stacked, offsets, weights)
+        self._agent_cache[key] = out
+        return out
+
+    def pattern_matrix(self, h: float) -> Array:
+        """``e^{A0 h}`` (nonnegative)."""
+        key = _key(h)
+        E = self._pat_cache.get(key)
+        if E is None:
+            E = zoh(self.A0, np.zeros((self.A0.shape[0], 0)), h)[0]
+            self._pat_cache[key] = E
+        return E
+
+    def generator_matrix(self, graph: int, h: float) -> Array:
+        """``e^{-mu L_graph h}`` (nonnegative)."""
+        key = (graph, _key(h))
+        E = self._gen_cache.get(key)
+        if E is None:
+            E = consensus_exponential(self.laplacians[graph], self.mu, h)
+            self._gen_cache[key] = E
+        return E
+
+    # --- stepping -----------------------------------------------------------------------------
+
+    def step_agents(self, x: Array, u: Array, t: float, h: float) -> Array:
+        """Advance the stacked agent state over ``[t, t + h]`` with ``u`` held constant."""
+        dist = self.disturbance
+        cuts = dist.breakpoints(t, t + h) if not dist.is_zero else []
+        edges = [t, *cuts, t + h]
+        for a, b in itertools.pairwise(edges):
+            if b - a <= TIME_TOL * max(1.0, abs(b)):
+                continue
+            mats = self.agent_matrices(b - a)
+            x = mats[0] @ x + mats[1] @ u
+            if dist.is_zero:
+                continue
+            if dist.exact:
+                J0, Jc, Js = mats[2:]
+                alpha, beta, gamma = dist.coefficients(a, b)
+                s, c = math.sin(dist.omega * a), math.cos(dist.omega * a)
+                x = x + J0 @ alpha + Jc @ (s * beta + c * gamma) + Js @ (c * beta - s * gamma)
+            else:
+                offsets, weights = mats[2:]
+                for k, sk in enumerate(offsets):
+                    x = x + weights[k] @ dist(a + sk)
+        return x
+
+    def step_generator(self, W: Array, t: float, h: float, schedule: Schedule) -> Array:
+        """Advance the generator rows over ``[t, t + h]``, splitting at switching instants."""
+        end = t + h
+        a = t
+        while end - a > TIME_TOL * max(1.0, abs(end)):
+            nxt = schedule.next_switch(a)
+            b = end if nxt >= end - TIME_TOL * max(1.0, abs(end)) else nxt
+            g = schedule.graph_at(a)
+            W = self.generator_matrix(g, b - a) @ W @ self.pattern_matrix(b - a).T
+            a = b
+        return W
+
+    def outputs(self, x: Array) -> Array:
+        """Stacked outputs, shape (N, l)."""
+        return (self.C @ x).reshape(len(self.n), -1)
+
+    def most_negative(self, x: Array) -> Array:
+        """Per agent, ``max(0, -min_k x_i[k])``."""
+        return np.maximum(0.0, -np.minimum.reduceat(x, self.x_start[:-1]))

@@ -1,0 +1,211 @@
+"""A scenario: everything that defines one robust positive consensus problem instance.
+
+A :class:`Scenario` bundles the agents, the pattern, the graph set and its switching signal, the
+default disturbance, the generator gain ``mu``, the generator's initial values ``w_i(0)``, the
+range of random initial states and (optionally) the performance level ``gamma``. All checks run
+at construction, so a Scenario that exists is valid.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .disturbance import Disturbance, make_disturbance
+from .errors import ValidationError
+from .systems import Agent, Pattern, check_agents
+from .topology import Graph, Switching, switching_from_spec
+from .validation import Array, as_vector, check_nonnegative, check_positive_scalar
+
+
+@dataclass(frozen=True, eq=False)
+class Scenario:
+    """One problem instance (see the module docstring).
+
+    Parameters
+    ----------
+    agents : sequence of Agent
+        The N agents, in order; names must be unique.
+    pattern : Pattern
+        ``(A0, C0)``.
+    graphs : sequence of Graph or of edge lists
+        The switching set; each connected.
+    switching : Switching or mapping
+        The switching signal over ``graphs`` (see :mod:`posc_env.topology`).
+    disturbance : Disturbance, str, mapping or callable
+        The default disturbance of envs built on this scenario.
+    generator_gain : float
+        ``mu`` of the reference generator.
+    w0 : (N, n0) array_like or mapping name -> (n0,)
+        Generator initial values, nonnegative.
+    x0_range : (float, float)
+        Initial states are drawn uniformly in ``[low, high]`` (``0 <= low <= high``).
+    gamma : float, optional
+        L2 performance level used by the reference design.
+    published : mapping, optional
+        Published design data for comparison (the paper scenario carries X_i, U_i and gains).
+    name : str
+        Label.
+    """
+
+    agents: tuple[Agent, ...]
+    pattern: Pattern
+    graphs: tuple[Graph, ...]
+    switching: Switching
+    disturbance: Disturbance
+    generator_gain: float
+    w0: Array
+    x0_range: tuple[float, float] = (0.0, 7.0)
+    gamma: float | None = None
+    published: dict[str, Any] | None = field(default=None, repr=False)
+    name: str = "custom"
+
+    def __init__(
+        self,
+        agents: Sequence[Agent],
+        pattern: Pattern,
+        graphs: Sequence[Any],
+        switching: Any,
+        disturbance: Any = "none",
+        generator_gain: float = 1.0,
+        w0: Any = None,
+        x0_range: Sequence[float] = (0.0, 7.0),
+        gamma: float | None = None,
+        published: dict[str, Any] | None = None,
+        name: str = "custom",
+    ) -> None:
+        agents = tuple(agents)
+        for k, a in enumerate(agents):
+            if not isinstance(a, Agent):
+                raise ValidationError(f"agents[{k}] must be an Agent; found {type(a).__name__}")
+        if not isinstance(pattern, Pattern):
+            raise ValidationError(f"pattern must be a Pattern; found {type(pattern).__name__}")
+        check_agents(agents, pattern)
+        n_agents = len(agents)
+        names = [a.name for a in agents]
+        gs = []
+        if not graphs:
+            raise ValidationError("graphs: at least one graph is required")
+        for k, g in enumerate(graphs):
+            if isinstance(g, Graph):
+                if g.n_agents != n_agents:
+                    raise ValidationError(
+                        f"graphs[{k}]: graph has {g.n_agents} nodes; expected "
+                        f"{n_agents} (the number of agents)"
+                    )
+                gs.append(g)
+            else:
+                gs.append(Graph(n_agents, g, f"graphs[{k}]", names))
+        sw = switching_from_spec(switching, len(gs))
+        if sw.n_graphs != len(gs):
+            raise ValidationError(f"switching: built for {sw.n_graphs} graphs; expected {len(gs)}")
+        dist = make_disturbance(disturbance, agents[0].q)
+        mu = check_positive_scalar(generator_gain, "generator_gain")
+        w0_arr = _initial_w(w0, names, pattern.n0)
+        lo, hi = _range(x0_range)
+        gam = None if gamma is None else check_positive_scalar(gamma, "gamma")
+        for key, value in (
+            ("agents", agents),
+            ("pattern", pattern),
+            ("graphs", tuple(gs)),
+            ("switching", sw),
+            ("disturbance", dist),
+            ("generator_gain", mu),
+            ("w0", w0_arr),
+            ("x0_range", (lo, hi)),
+            ("gamma", gam),
+            ("published", published),
+            ("name", str(name)),
+        ):
+            object.__setattr__(self, key, value)
+
+    @property
+    def n_agents(self) -> int:
+        return len(self.agents)
+
+    @property
+    def agent_names(self) -> list[str]:
+        return [a.name for a in self.agents]
+
+    @property
+    def x00(self) -> Array:
+        """Pattern initial state ``x_00``: the mean of the ``w_i(0)``."""
+        return self.w0.mean(axis=0)
+
+    def agent_types(self) -> list[list[int]]:
+        """Groups of agent indices with identical (A, B, C, D), in order of first appearance."""
+        groups: list[list[int]] = []
+        for i, a in enumerate(self.agents):
+            for g in groups:
+                if self.agents[g[0]].same_dynamics(a):
+                    g.append(i)
+                    break
+            else:
+                groups.append([i])
+        return groups
+
+    def replace(self, **changes: Any) -> Scenario:
+        """A copy with some constructor arguments changed (re-checked)."""
+        args = {
+            k: getattr(self, k)
+            for k in (
+                "agents",
+                "pattern",
+                "graphs",
+                "switching",
+                "disturbance",
+                "generator_gain",
+                "w0",
+                "x0_range",
+                "gamma",
+                "published",
+                "name",
+            )
+        }
+        args.update(changes)
+        return Scenario(**args)
+
+
+def _initial_w(w0: Any, names: list[str], n0: int, where: str = "w0") -> Array:
+    n = len(names)
+    if w0 is None:
+        return np.ones((n, n0))
+    if isinstance(w0, dict):
+        unknown = set(w0) - set(names)
+        if unknown:
+            raise ValidationError(f"{where}: unknown agent(s) {sorted(unknown)}")
+        missing = [a for a in names if a not in w0]
+        if missing:
+            raise ValidationError(f"{where}: no value for agent(s) {missing}")
+        rows = [as_vector(w0[a], f"{where}[{a!r}]", "", size=n0) for a in names]
+        arr = np.stack(rows)
+    else:
+        try:
+            arr = np.array(w0, dtype=float)
+        except (TypeError, ValueError):
+            raise ValidationError(
+                f"{where} must be an (N, n0) array or a mapping name -> (n0,); found {w0!r}"
+            ) from None
+        if arr.shape != (n, n0):
+            raise ValidationError(
+                f"{where} has shape {arr.shape}; expected ({n}, {n0}) (agents x pattern order)"
+            )
+        for i, a in enumerate(names):
+            as_vector(arr[i], f"{where}[{a!r}]", "", size=n0)
+    for i, a in enumerate(names):
+        check_nonnegative(arr[i], f"w0[{a!r}]")
+    arr.setflags(write=False)
+    return arr
+
+
+def _range(r: Any) -> tuple[float, float]:
+    try:
+        lo, hi = (float(v) for v in r)
+    except (TypeError, ValueError):
+        raise ValidationError(f"x0_range must be a pair (low, high); found {r!r}") from None
+    if not (np.isfinite(lo) and np.isfinite(hi)) or lo < 0 or hi < lo:
+        raise ValidationError(f"x0_range must satisfy 0 <= low <= high; found ({lo:g}, {hi:g})")
+    return lo, hi

@@ -1,0 +1,313 @@
+"""Communication topology: a finite set of connected undirected graphs and a switching signal.
+
+Graphs are given as edge lists over agent indices ``0..N-1`` (or agent names). Each must be
+connected (Assumption 2). A switching signal ``sigma(t)`` picks the active graph; three kinds:
+
+- :class:`PeriodicSwitching` -- ``order[0]`` on ``[0, period)``, ``order[1]`` on
+  ``[period, 2 period)``, ... cyclically (the paper: G1, G2 every 10 s).
+- :class:`ExplicitSwitching` -- graph ``graphs[k]`` from ``times[k]`` on, ``times[0] = 0``,
+  consecutive times at least ``min_dwell`` apart; the last graph stays active.
+- :class:`RandomSwitching` -- dwell times uniform in ``[min_dwell, max_dwell]``, each new graph
+  uniform among the others, drawn from the generator passed to :meth:`schedule` (the env's).
+
+A signal is a description; :meth:`schedule` turns it into a :class:`Schedule` for one episode
+that answers "which graph at time t" and "when is the next switch after t".
+"""
+
+from __future__ import annotations
+
+import bisect
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from .errors import ValidationError
+from .validation import Array, check_positive_scalar
+
+#: Two times closer than this are the same instant (guards k*dt against a switching time).
+TIME_TOL = 1e-9
+
+
+@dataclass(frozen=True, eq=False)
+class Graph:
+    """An undirected graph on N agents with 0/1 weights.
+
+    Parameters
+    ----------
+    n_agents : int
+        Number of nodes N.
+    edges : sequence of (int, int)
+        Undirected edges between distinct agent indices in ``0..N-1``; duplicates are merged.
+    """
+
+    n_agents: int
+    edges: tuple[tuple[int, int], ...]
+    adjacency: Array
+    laplacian: Array
+
+    def __init__(
+        self,
+        n_agents: int,
+        edges: Sequence[Sequence[int]],
+        where: str = "graph",
+        names: Sequence[str] | None = None,
+    ) -> None:
+        clean: set[tuple[int, int]] = set()
+        for k, edge in enumerate(edges):
+            if len(edge) != 2:
+                raise ValidationError(f"{where}[{k}]: an edge is a pair of agents; found {edge!r}")
+            i, j = (_node(v, n_agents, f"{where}[{k}]", names) for v in edge)
+            if i == j:
+                raise ValidationError(
+                    f"{where}[{k}]: self-loop on agent {i}; edges join two agents"
+                )
+            clean.add((min(i, j), max(i, j)))
+        adj = np.zeros((n_agents, n_agents))
+        for i, j in clean:
+            adj[i, j] = adj[j, i] = 1.0
+        unreachable = _unreachable(adj)
+        if unreachable:
+            label = [names[u] if names else str(u) for u in unreachable]
+            first = names[0] if names else "0"
+            raise ValidationError(
+                f"{where}: graph is not connected (Assumption 2); agents {', '.join(label)} "
+                f"cannot be reached from {first}"
+            )
+        lap = np.diag(adj.sum(axis=1)) - adj
+        object.__setattr__(self, "n_agents", n_agents)
+        object.__setattr__(self, "edges", tuple(sorted(clean)))
+        for k, v in (("adjacency", adj), ("laplacian", lap)):
+            v.setflags(write=False)
+            object.__setattr__(self, k, v)
+
+    @property
+    def degrees(self) -> Array:
+        """Node degrees, shape (N,)."""
+        return np.diag(self.laplacian).copy()
+
+    def lambda2(self) -> float:
+        """Algebraic connectivity: the second smallest eigenvalue of the Laplacian."""
+        if self.n_agents == 1:
+            return 0.0
+        return float(np.sort(np.linalg.eigvalsh(self.laplacian))[1])
+
+
+def _node(v: Any, n: int, where: str, names: Sequence[str] | None) -> int:
+    if isinstance(v, str):
+        if names is None or v not in names:
+            raise ValidationError(f"{where}: unknown agent {v!r}")
+        return list(names).index(v)
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
+        raise ValidationError(f"{where}: agents are indices or names; found {v!r}")
+    if not 0 <= int(v) < n:
+        raise ValidationError(f"{where}: agent index {int(v)} is out of range 0..{n - 1}")
+    return int(v)
+
+
+def _unreachable(adj: Array) -> list[int]:
+    n = adj.shape[0]
+    seen = np.zeros(n, dtype=bool)
+    seen[0] = True
+    stack = [0]
+    while stack:
+        i = stack.pop()
+        for j in np.flatnonzero(adj[i]):
+            if not seen[j]:
+                seen[j] = True
+                stack.append(int(j))
+    return [int(u) for u in np.flatnonzero(~seen)]
+
+
+class Schedule:
+    """The switching times of one episode: ``graph_at(t)`` and ``next_switch(t)``.
+
+    Holds ``times`` (increasing, ``times[0] = 0``) and ``graphs`` (graph index from each time on).
+    A random schedule extends itself on demand from its generator.
+    """
+
+    def __init__(self, times: list[float], graphs: list[int], extend: Any = None) -> None:
+        self.times = times
+        self.graphs = graphs
+        self._extend = extend
+
+    def _cover(self, t: float) -> None:
+        while self._extend is not None and self.times[-1] <= t + TIME_TOL:
+            self._extend(self)
+
+    def graph_at(self, t: float) -> int:
+        """Index of the graph active at time ``t`` (right-continuous: at a switch, the new one)."""
+        self._cover(t)
+        k = bisect.bisect_right(self.times, t + TIME_TOL) - 1
+        return self.graphs[max(k, 0)]
+
+    def next_switch(self, t: float) -> float:
+        """First switching time strictly after ``t`` (``inf`` if none)."""
+        self._cover(t)
+        k = bisect.bisect_right(self.times, t + TIME_TOL)
+        return self.times[k] if k < len(self.times) else float("inf")
+
+
+class Switching:
+    """Base class of switching signals (descriptions, not state)."""
+
+    n_graphs: int
+
+    def schedule(self, rng: np.random.Generator) -> Schedule:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def spec(self) -> dict[str, Any]:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+
+class PeriodicSwitching(Switching):
+    """Cycle through ``order`` (graph indices), each for ``period`` seconds."""
+
+    def __init__(
+        self, period: float, order: Sequence[int], n_graphs: int, where: str = "switching"
+    ) -> None:
+        self.period = check_positive_scalar(period, "period", where)
+        self.order = tuple(
+            _graph_index(g, n_graphs, f"{where}.order[{k}]") for k, g in enumerate(order)
+        )
+        if not self.order:
+            raise ValidationError(f"{where}.order: at least one graph is required")
+        self.n_graphs = n_graphs
+
+    def schedule(self, rng: np.random.Generator) -> Schedule:
+        period, order = self.period, self.order
+
+        def extend(s: Schedule) -> None:
+            for _ in range(64):
+                k = len(s.times)
+                s.times.append(k * period)
+                s.graphs.append(order[k % len(order)])
+
+        return Schedule([0.0], [order[0]], extend)
+
+    def spec(self) -> dict[str, Any]:
+        return {"kind": "periodic", "period": self.period, "order": list(self.order)}
+
+
+class ExplicitSwitching(Switching):
+    """Graph ``graphs[k]`` from ``times[k]`` on; ``times[0]`` must be 0."""
+
+    def __init__(
+        self,
+        times: Sequence[float],
+        graphs: Sequence[int],
+        n_graphs: int,
+        min_dwell: float | None = None,
+        where: str = "switching",
+    ) -> None:
+        ts = [float(t) for t in times]
+        if len(ts) != len(graphs) or not ts:
+            raise ValidationError(
+                f"{where}: times and graphs must be non-empty and of equal length; found "
+                f"{len(ts)} times and {len(graphs)} graphs"
+            )
+        if abs(ts[0]) > TIME_TOL:
+            raise ValidationError(f"{where}.times[0] must be 0; found {ts[0]:g}")
+        gaps = np.diff(ts)
+        tau = float(gaps.min()) if gaps.size else float("inf")
+        if min_dwell is not None:
+            min_dwell = check_positive_scalar(min_dwell, "min_dwell", where)
+        bound = min_dwell if min_dwell is not None else 0.0
+        if gaps.size and (tau <= 0 or tau < bound - TIME_TOL):
+            k = int(np.argmin(gaps))
+            need = f"at least min_dwell = {bound:g}" if bound else "positive"
+            raise ValidationError(
+                f"{where}.times: dwell between times[{k}] = {ts[k]:g} and times[{k + 1}] = "
+                f"{ts[k + 1]:g} is {gaps[k]:g}; it must be {need}"
+            )
+        self.times = tuple(ts)
+        self.graphs = tuple(
+            _graph_index(g, n_graphs, f"{where}.graphs[{k}]") for k, g in enumerate(graphs)
+        )
+        self.min_dwell = min_dwell if min_dwell is not None else tau
+        self.n_graphs = n_graphs
+
+    def schedule(self, rng: np.random.Generator) -> Schedule:
+        return Schedule(list(self.times), list(self.graphs))
+
+    def spec(self) -> dict[str, Any]:
+        return {
+            "kind": "explicit",
+            "times": list(self.times),
+            "graphs": list(self.graphs),
+            "min_dwell": self.min_dwell,
+        }
+
+
+class RandomSwitching(Switching):
+    """Dwell times uniform in ``[min_dwell, max_dwell]``; next graph uniform among the others."""
+
+    def __init__(
+        self, min_dwell: float, max_dwell: float | None, n_graphs: int, where: str = "switching"
+    ) -> None:
+        self.min_dwell = check_positive_scalar(min_dwell, "min_dwell", where)
+        self.max_dwell = (
+            2.0 * self.min_dwell
+            if max_dwell is None
+            else check_positive_scalar(max_dwell, "max_dwell", where)
+        )
+        if self.max_dwell < self.min_dwell:
+            raise ValidationError(
+                f"{where}: max_dwell = {self.max_dwell:g} is below min_dwell = {self.min_dwell:g}"
+            )
+        self.n_graphs = n_graphs
+
+    def schedule(self, rng: np.random.Generator) -> Schedule:
+        lo, hi, p = self.min_dwell, self.max_dwell, self.n_graphs
+
+        def extend(s: Schedule) -> None:
+            for _ in range(64):
+                s.times.append(s.times[-1] + float(rng.uniform(lo, hi)))
+                nxt = int(rng.integers(p - 1)) if p > 1 else 0
+                s.graphs.append(nxt + (nxt >= s.graphs[-1]) if p > 1 else 0)
+
+        return Schedule([0.0], [int(rng.integers(p))], extend)
+
+    def spec(self) -> dict[str, Any]:
+        return {"kind": "random", "min_dwell": self.min_dwell, "max_dwell": self.max_dwell}
+
+
+def switching_from_spec(spec: Any, n_graphs: int, where: str = "switching") -> Switching:
+    """Build a switching signal from ``{"kind": "periodic"|"explicit"|"random", ...}``."""
+    if isinstance(spec, Switching):
+        return spec
+    if not isinstance(spec, dict):
+        raise ValidationError(f"{where} must be a mapping with a 'kind'; found {spec!r}")
+    kind = spec.get("kind")
+    keys = {
+        "periodic": {"kind", "period", "order"},
+        "explicit": {"kind", "times", "graphs", "min_dwell"},
+        "random": {"kind", "min_dwell", "max_dwell"},
+    }
+    if kind not in keys:
+        raise ValidationError(
+            f"{where}.kind must be one of 'periodic', 'explicit', 'random'; found {kind!r}"
+        )
+    unknown = set(spec) - keys[kind]
+    if unknown:
+        raise ValidationError(f"{where}: unknown field(s) {sorted(unknown)} for kind {kind!r}")
+    try:
+        if kind == "periodic":
+            order = spec.get("order", list(range(n_graphs)))
+            return PeriodicSwitching(spec["period"], order, n_graphs, where)
+        if kind == "explicit":
+            return ExplicitSwitching(
+                spec["times"], spec["graphs"], n_graphs, spec.get("min_dwell"), where
+            )
+        return RandomSwitching(spec["min_dwell"], spec.get("max_dwell"), n_graphs, where)
+    except KeyError as exc:
+        raise ValidationError(f"{where}: missing field {exc.args[0]!r} for kind {kind!r}") from None
+    except TypeError as exc:
+        raise ValidationError(f"{where}: malformed field ({exc})") from None
+
+
+def _graph_index(g: Any, n_graphs: int, where: str) -> int:
+    if isinstance(g, bool) or not isinstance(g, (int, np.integer)) or not 0 <= int(g) < n_graphs:
+        raise ValidationError(f"{where}: graph index must be in 0..{n_graphs - 1}; found {g!r}")
+    return int(g)
