@@ -233,6 +233,25 @@ class PositiveConsensusEnv(ParallelEnv):
             self._np_random, self._np_random_seed = gymnasium.utils.seeding.np_random()
         return self._np_random
 
+    def observation_layout(self, agent: str) -> dict[str, slice]:
+        """Where each part sits in ``agent``'s observation vector.
+
+        Keys: ``"x"`` (state mode) or ``"y"`` (output mode); ``"w"`` and ``"c0w"`` (generator
+        mode); ``"neighbours"`` (``sum_j a_ij (y_j - y_i)``) and ``"degree"``.
+        """
+        i = self._index[agent]
+        sc = self.scenario
+        own = int(self.engine.n[i]) if self.observation == "state" else sc.pattern.l
+        parts = [("x" if self.observation == "state" else "y", own)]
+        if self.reference == "generator":
+            parts += [("w", sc.pattern.n0), ("c0w", sc.pattern.l)]
+        parts += [("neighbours", sc.pattern.l), ("degree", 1)]
+        out, k = {}, 0
+        for key, size in parts:
+            out[key] = slice(k, k + size)
+            k += size
+        return out
+
     def observation_space(self, agent: str) -> gymnasium.spaces.Box:
         return self._obs_spaces[agent]
 
