@@ -1,0 +1,300 @@
+"""The paper's distributed controller as a policy of :class:`~posc_env.env.PositiveConsensusEnv`.
+
+State feedback (eq. ``con-obs-1``)::
+
+    u_i = K_1i x_i + K_2i w_i
+
+Output feedback (eq. ``con-obs-2``)::
+
+    u_i = K_1i xi_i + K_2i w_i,   xi_i' = (A_i - K_3i C_i) xi_i + B_i u_i + K_3i y_i,  xi_i(0) = 0
+
+``w_i`` is the reference generator's state, which the env runs and puts in every observation
+(``reference="generator"``). The observer runs inside the policy, discretised exactly at the
+env's ``dt`` with ``u_i`` and ``y_i`` held over the step (zero-order hold)::
+
+    xi_i[k+1] = e^{F_i dt} xi_i[k] + G_i [u_i[k]; y_i[k]],   F_i = A_i - K_3i C_i,
+    G_i = ∫_0^dt e^{F_i s} ds [B_i, K_3i].
+
+All agents are stacked: one block-diagonal product per step, whatever the number of agents.
+Agent i's action uses only agent i's observation (its own ``x_i`` or ``y_i`` and ``w_i``): the
+controller is distributed, and all communication happens in the generator.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from scipy.linalg import expm
+
+from ..engine import block_diag
+from ..errors import ValidationError
+from ..validation import Array, check_choice
+from .gains import Design
+
+FEEDBACKS = ("output", "state")
+GAIN_SOURCES = ("designed", "paper")
+
+
+def resolve_design(scenario: Any, gains: Any, feedback: str | None) -> Design:
+    """The :class:`Design` that ``gains`` names, checked against ``scenario``.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    gains : {"designed", "paper"} or Design
+        ``"designed"`` calls :func:`posc_env.control.design`, ``"paper"``
+        :func:`posc_env.control.paper_design` (the published gains, verified).
+    feedback : {"output", "state"} or None
+        None: ``"output"`` for a named source, the design's own for a Design.
+    """
+    if isinstance(gains, Design):
+        design = gains
+        fb = design.feedback if feedback is None else check_choice(feedback, "feedback", FEEDBACKS)
+    elif isinstance(gains, str):
+        check_choice(gains, "gains", GAIN_SOURCES)
+        fb = "output" if feedback is None else check_choice(feedback, "feedback", FEEDBACKS)
+        from . import design as _design
+        from . import paper_design as _paper_design
+
+        design = (
+            _design(scenario, feedback=fb)
+            if gains == "designed"
+            else _paper_design(scenario, feedback=fb)
+        )
+    else:
+        raise ValidationError(
+            f"gains must be 'designed', 'paper' or a Design; found {type(gains).__name__}"
+        )
+    check_design(scenario, design, fb)
+    return design
+
+
+def check_design(scenario: Any, design: Design, feedback: str) -> None:
+    """Agent names and gain shapes of ``design`` match ``scenario``; output feedback has K3."""
+    names = scenario.agent_names
+    if list(design.agents) != names:
+        raise ValidationError(
+            f"design: agents {list(design.agents)} do not match the scenario's {names}"
+        )
+    n0 = scenario.pattern.n0
+    for a in scenario.agents:
+        g = design.agents[a.name]
+        shapes = [("K1", g.K1, (a.m, a.n)), ("K2", g.K2, (a.m, n0))]
+        if feedback == "output":
+            if g.K3 is None:
+                raise ValidationError(
+                    f"{a.name}: output feedback needs an observer gain K3; the design has none "
+                    f"(it was made for {design.feedback} feedback)"
+                )
+            shapes.append(("K3", g.K3, (a.n, a.l)))
+        for label, mat, shape in shapes:
+            found = np.shape(mat)
+            if found != shape:
+                raise ValidationError(f"{a.name}: {label} has shape {found}; expected {shape}")
+
+
+def observer_matrices(A: Array, B: Array, C: Array, K3: Array, h: float) -> tuple[Array, Array]:
+    """Exact ZOH discretisation of ``xi' = (A - K3 C) xi + [B, K3] [u; y]`` for step ``h``.
+
+    Returns
+    -------
+    Phi : (n, n) ndarray
+        ``e^{(A - K3 C) h}``.
+    Gamma : (n, m + l) ndarray
+        ``∫_0^h e^{(A - K3 C) s} ds [B, K3]``.
+    """
+    n = A.shape[0]
+    G = np.hstack([B, K3])
+    M = np.zeros((n + G.shape[1], n + G.shape[1]))
+    M[:n, :n] = A - K3 @ C
+    M[:n, n:] = G
+    E = expm(M * h)
+    return E[:n, :n], E[:n, n:]
+
+
+class ReferencePolicy:
+    """The certified distributed controller, acting on an env's observations.
+
+    Parameters
+    ----------
+    env : PositiveConsensusEnv
+        Built with ``reference="generator"``; for ``feedback="state"`` also with
+        ``observation="state"``. Output feedback works with either observation mode (in state
+        mode it forms ``y_i = C_i x_i`` itself).
+    gains : {"designed", "paper"} or Design
+        Where the gains come from (see :func:`resolve_design`).
+    feedback : {"output", "state"}, optional
+        Controller ``con-obs-2`` or ``con-obs-1``. Default: ``"output"`` (the paper's choice), or
+        the Design's own feedback when a Design is given.
+
+    Notes
+    -----
+    ``predict`` follows stable-baselines3 lifted to the dict API; ``state`` is the stacked
+    observer state (``None`` for state feedback, which has none). Inputs are clipped to the
+    env's ``action_bound`` before they enter the observer, so the observer sees the input the
+    plant gets. ``__call__(observations)`` keeps its own observer state; call :meth:`reset` at
+    the start of every episode.
+    """
+
+    def __init__(self, env: Any, gains: Any = "designed", feedback: str | None = None) -> None:
+        reference = getattr(env, "reference", None)
+        if reference != "generator":
+            raise ValidationError(
+                "ReferencePolicy needs the generator state w_i in the observations; build the "
+                f"env with reference='generator' (found reference={reference!r})"
+            )
+        fb = None if feedback is None else check_choice(feedback, "feedback", FEEDBACKS)
+        _check_observation(env, fb)  # before a possibly slow design
+        scenario = env.scenario
+        self.design = resolve_design(scenario, gains, fb)
+        self.feedback = fb if fb is not None else self.design.feedback
+        _check_observation(env, self.feedback)
+        self.env = env
+        self.agents = list(scenario.agent_names)
+        self.dt = float(env.dt)
+        self.action_bound = float(env.action_bound)
+        eng = env.engine
+        self._u_start = eng.u_start.copy()
+        self._n_xi = int(eng.n.sum())
+        sparse = bool(eng.sparse)
+        gains_ = [self.design.agents[a] for a in self.agents]
+
+        # Where x_i / y_i and w_i sit in the concatenation of all observations.
+        own_key = "x" if env.observation == "state" else "y"
+        own, w, off = [], [], 0
+        for a in self.agents:
+            lay = env.observation_layout(a)
+            own.append(np.arange(lay[own_key].start, lay[own_key].stop) + off)
+            w.append(np.arange(lay["w"].start, lay["w"].stop) + off)
+            off += lay["degree"].stop
+        self._obs_size = off
+        self._idx_own = np.concatenate(own)
+        self._idx_w = np.concatenate(w)
+
+        self._K1 = block_diag([np.asarray(g.K1, dtype=float) for g in gains_], sparse)
+        self._K2 = block_diag([np.asarray(g.K2, dtype=float) for g in gains_], sparse)
+        if self.feedback == "output":
+            self._C = (
+                block_diag([a.C for a in scenario.agents], sparse)
+                if env.observation == "state"
+                else None
+            )
+            phis, gbs, gys = [], [], []
+            for a, g in zip(scenario.agents, gains_, strict=True):
+                Phi, Gam = observer_matrices(a.A, a.B, a.C, np.asarray(g.K3, dtype=float), self.dt)
+                phis.append(Phi)
+                gbs.append(Gam[:, : a.m])
+                gys.append(Gam[:, a.m :])
+            self._Phi = block_diag(phis, sparse)
+            self._Gu = block_diag(gbs, sparse)
+            self._Gy = block_diag(gys, sparse)
+        self._state: Array | None = None
+
+    # --- the calling convention ----------------------------------------------------------------
+
+    def initial_state(self) -> Array | None:
+        """Observer state at an episode start: ``xi_i(0) = 0`` (None for state feedback)."""
+        return np.zeros(self._n_xi) if self.feedback == "output" else None
+
+    def reset(self) -> None:
+        """Reset the observer state used by :meth:`__call__`."""
+        self._state = self.initial_state()
+
+    def predict(
+        self,
+        observation: dict[str, Any],
+        state: Array | None = None,
+        episode_start: Any = None,
+        deterministic: bool = False,
+    ) -> tuple[dict[str, Array], Array | None]:
+        """Actions for all agents, and the observer state after this step.
+
+        Parameters
+        ----------
+        observation : dict of str to ndarray
+            One observation per agent (all agents of the env).
+        state : (sum n_i,) ndarray or None
+            Stacked observer states ``xi`` at this observation; None starts an episode.
+        episode_start : bool, array_like of bool or dict, optional
+            Any true entry resets the observers to ``xi(0) = 0``.
+        deterministic : bool
+            Ignored: the controller is deterministic.
+
+        Returns
+        -------
+        actions : dict of str to (m_i,) ndarray
+        state : (sum n_i,) ndarray or None
+            ``xi`` at the next sample (None for state feedback).
+        """
+        flat = self._gather(observation)
+        w = flat[self._idx_w]
+        own = flat[self._idx_own]
+        if self.feedback == "state":
+            u = self._K1 @ own + self._K2 @ w
+            return self._split(self._clip(u)), None
+        if state is None or _starts(episode_start):
+            xi = np.zeros(self._n_xi)
+        else:
+            xi = np.asarray(state, dtype=float)
+            if xi.shape != (self._n_xi,):
+                raise ValidationError(
+                    f"state has shape {xi.shape}; expected ({self._n_xi},) (the stacked "
+                    "observer states)"
+                )
+        y = own if self._C is None else self._C @ own
+        u = self._clip(self._K1 @ xi + self._K2 @ w)
+        nxt = self._Phi @ xi + self._Gu @ u + self._Gy @ y
+        return self._split(u), nxt
+
+    def __call__(self, observation: dict[str, Any]) -> dict[str, Array]:
+        """Actions for ``observation``, advancing the policy's own observer state."""
+        actions, self._state = self.predict(observation, self._state, self._state is None)
+        return actions
+
+    # --- helpers ---------------------------------------------------------------------------------
+
+    def _gather(self, observation: dict[str, Any]) -> Array:
+        if not isinstance(observation, dict):
+            raise ValidationError(
+                f"observations must be a mapping agent -> array; found {type(observation).__name__}"
+            )
+        try:
+            parts = [observation[a] for a in self.agents]
+        except KeyError as exc:
+            raise ValidationError(
+                f"observations: no observation for agent {exc.args[0]!r}; the reference "
+                "controller needs all agents"
+            ) from None
+        flat = np.concatenate(parts).astype(np.float64, copy=False)
+        if flat.shape != (self._obs_size,):
+            raise ValidationError(
+                f"observations have {flat.size} entries in all; expected {self._obs_size} "
+                "(the env's observation layout)"
+            )
+        return flat
+
+    def _clip(self, u: Array) -> Array:
+        b = self.action_bound
+        return np.clip(u, -b, b)
+
+    def _split(self, u: Array) -> dict[str, Array]:
+        s = self._u_start
+        return {a: u[s[i] : s[i + 1]] for i, a in enumerate(self.agents)}
+
+
+def _check_observation(env: Any, feedback: str | None) -> None:
+    if feedback == "state" and env.observation != "state":
+        raise ValidationError(
+            "state feedback needs x_i in the observations; build the env with "
+            f"observation='state' (found observation={env.observation!r}) or use "
+            "feedback='output'"
+        )
+
+
+def _starts(episode_start: Any) -> bool:
+    if episode_start is None:
+        return False
+    if isinstance(episode_start, dict):
+        return any(bool(v) for v in episode_start.values())
+    return bool(np.any(episode_start))
