@@ -271,9 +271,10 @@ class PositiveConsensusEnv(ParallelEnv):
                 f"reset options must be a mapping; found {type(options).__name__}"
             )
         unknown = set(options) - {"x0", "w0"}
-        if unknown:
-            raise ValidationError(
-                f"reset options: unknown key(s) {sorted(unknown)}; expected 'x0' and/or 'w0'"
+        if unknown:  # a warning, not an error: generic tools pass options of their own
+            gymnasium.logger.warn(
+                f"reset options: ignoring unknown key(s) {sorted(unknown)}; this env reads "
+                "'x0' and 'w0'"
             )
         sc, eng = self.scenario, self.engine
         lo, hi = sc.x0_range

@@ -1,0 +1,69 @@
+"""PettingZoo's own API suite, over every observation/reference/positivity mode."""
+
+import itertools
+
+import numpy as np
+import pytest
+from pettingzoo.test import (
+    api_test,
+    max_cycles_test,
+    parallel_api_test,
+    parallel_seed_test,
+    render_test,
+)
+
+import posc_env
+
+MODES = list(
+    itertools.product(("state", "output"), ("generator", "none"), ("monitor", "terminate"))
+)
+
+
+def _kwargs(observation, reference, positivity):
+    # A small action bound keeps "terminate" episodes alive long enough to be interesting.
+    return dict(
+        observation=observation,
+        reference=reference,
+        positivity=positivity,
+        action_bound=2.0 if positivity == "terminate" else 1e3,
+    )
+
+
+@pytest.mark.parametrize(("observation", "reference", "positivity"), MODES)
+def test_parallel_api(observation, reference, positivity):
+    env = posc_env.parallel_env(**_kwargs(observation, reference, positivity))
+    parallel_api_test(env, num_cycles=1000)
+
+
+@pytest.mark.parametrize(("observation", "reference", "positivity"), MODES)
+def test_parallel_seed(observation, reference, positivity):
+    parallel_seed_test(lambda: posc_env.parallel_env(**_kwargs(observation, reference, positivity)))
+
+
+@pytest.mark.parametrize(("observation", "reference", "positivity"), MODES)
+def test_aec_api(observation, reference, positivity):
+    api_test(posc_env.env(**_kwargs(observation, reference, positivity)), num_cycles=200)
+
+
+def test_max_cycles():
+    max_cycles_test(posc_env)
+
+
+@pytest.mark.parametrize("observation", ["state", "output"])
+def test_render(observation):
+    render_test(
+        lambda render_mode=None: posc_env.env(render_mode=render_mode, observation=observation)
+    )
+
+
+def test_rgb_array_frame_shows_graph_and_outputs():
+    env = posc_env.parallel_env(render_mode="rgb_array", max_cycles=50)
+    env.reset(seed=0)
+    blank = env.render()
+    for _ in range(40):
+        env.step({a: env.action_space(a).sample() for a in env.agents})
+    frame = env.render()
+    assert frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[2] == 3
+    assert frame.shape == blank.shape
+    assert (frame != blank).any()  # the output panel has grown
+    env.close()
