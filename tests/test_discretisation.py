@@ -1,5 +1,7 @@
 """Exact ZOH discretisation: against an ODE solver, and nonnegativity of every discrete matrix."""
 
+import itertools
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -28,7 +30,7 @@ def _ode_reference(agent, u, dist, t_grid):
     edges = sorted({*t_grid.tolist(), *dist.breakpoints(t_grid[0], t_grid[-1])})
     out = {t_grid[0]: X0[agent.name]}
     x = X0[agent.name]
-    for a, b in zip(edges[:-1], edges[1:], strict=True):
+    for a, b in itertools.pairwise(edges):
         sol = solve_ivp(
             lambda t, x: A @ x + B @ u + D @ dist(t),
             (a, b),
@@ -113,7 +115,7 @@ def test_paper_discrete_matrices_are_nonnegative():
     sc = scenarios.paper("abs_sin")
     eng = Engine(sc, sc.disturbance)
     for h in (0.01, 0.1, 1.0, 10.0):
-        Ad, Bd, J0, Jc, Js = eng.agent_matrices(h)
+        Ad, Bd, J0, _Jc, _Js = eng.agent_matrices(h)
         assert Ad.min() >= 0 and Bd.min() >= 0 and J0.min() >= 0
         assert eng.pattern_matrix(h).min() >= 0
         for g in range(2):

@@ -97,7 +97,7 @@ def test_output_mode_observes_y():
 def test_reward_is_error_and_positivity_penalty():
     env = posc_env.parallel_env(dt=0.2, positivity_weight=50.0)
     env.reset(seed=0, options={"x0": {"agent_1": [0.0, 0.0, 0.0]}})
-    obs, rew, _, _, infos = env.step(
+    _obs, rew, _, _, infos = env.step(
         {a: np.array([-5.0 if a == "agent_1" else 0.0]) for a in env.agents}
     )
     for a in env.possible_agents:

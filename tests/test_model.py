@@ -107,7 +107,7 @@ def test_switching_signals():
     r.graph_at(50.0)
     gaps = np.diff(r.times)
     assert (gaps >= 0.5).all() and (gaps <= 1.0).all()
-    assert all(a != b for a, b in zip(r.graphs, r.graphs[1:]))  # a switch changes the graph
+    assert all(a != b for a, b in zip(r.graphs, r.graphs[1:], strict=False))  # a switch changes the graph
 
 
 @pytest.mark.parametrize(
