@@ -1,6 +1,7 @@
 """Model-layer checks: every bad input raises a ValidationError whose message is pinned here."""
 
 import copy
+import itertools
 
 import numpy as np
 import pytest
@@ -107,7 +108,7 @@ def test_switching_signals():
     r.graph_at(50.0)
     gaps = np.diff(r.times)
     assert (gaps >= 0.5).all() and (gaps <= 1.0).all()
-    assert all(a != b for a, b in zip(r.graphs, r.graphs[1:], strict=False))  # a switch changes the graph
+    assert all(a != b for a, b in itertools.pairwise(r.graphs))  # each switch changes the graph
 
 
 @pytest.mark.parametrize(
