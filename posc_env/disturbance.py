@@ -73,6 +73,10 @@ class NoDisturbance(Disturbance):
     def __init__(self, q: int) -> None:
         self.q = q
         self._zero = np.zeros(q)
+        self._zero.setflags(write=False)
+
+    def __call__(self, t: float) -> Array:
+        return self._zero
 
     def coefficients(self, t0: float, t1: float) -> Coefficients:
         return self._zero, self._zero, self._zero

@@ -81,6 +81,10 @@ class Engine:
         self._agent_cache: dict[float, tuple[Any, ...]] = {}
         self._gen_cache: dict[tuple[int, float], Array] = {}
         self._pat_cache: dict[float, Array] = {}
+        # Exact-float memos of the piece lengths met so far (the step dt above all), so the hot
+        # path skips the rounding of the keyed caches.
+        self._fast: dict[float, tuple[Any, ...]] = {}
+        self._gen_fast: dict[tuple[int, float], tuple[Array, Array]] = {}
 
     # --- cached discrete matrices -------------------------------------------------------------
 
@@ -116,6 +120,7 @@ class Engine:
             weights = np.concatenate([per_type[k][3] for k in self._type_of], axis=1)
             out = (*stacked, offsets, weights)
         self._agent_cache[key] = out
+        self._fast[h] = out
         return out
 
     def pattern_matrix(self, h: float) -> Array:
@@ -141,15 +146,15 @@ class Engine:
     def step_agents(self, x: Array, u: Array, t: float, h: float) -> Array:
         """Advance the stacked agent state over ``[t, t + h]`` with ``u`` held constant."""
         dist = self.disturbance
-        cuts = dist.breakpoints(t, t + h) if not dist.is_zero else []
-        edges = [t, *cuts, t + h]
+        if dist.is_zero:  # fast path: one piece, no disturbance term
+            mats = self._fast.get(h) or self.agent_matrices(h)
+            return mats[0] @ x + mats[1] @ u
+        edges = [t, *dist.breakpoints(t, t + h), t + h]
         for a, b in itertools.pairwise(edges):
             if b - a <= TIME_TOL * max(1.0, abs(b)):
                 continue
-            mats = self.agent_matrices(b - a)
+            mats = self._fast.get(b - a) or self.agent_matrices(b - a)
             x = mats[0] @ x + mats[1] @ u
-            if dist.is_zero:
-                continue
             if dist.exact:
                 J0, Jc, Js = mats[2:]
                 alpha, beta, gamma = dist.coefficients(a, b)
@@ -164,12 +169,20 @@ class Engine:
     def step_generator(self, W: Array, t: float, h: float, schedule: Schedule) -> Array:
         """Advance the generator rows over ``[t, t + h]``, splitting at switching instants."""
         end = t + h
+        tol = TIME_TOL * max(1.0, abs(end))
+        if schedule.next_switch(t) >= end - tol:  # fast path: no switch inside the step
+            E = self._gen_fast.get((schedule.graph_at(t), h))
+            if E is not None:
+                return E[0] @ W @ E[1]
         a = t
         while end - a > TIME_TOL * max(1.0, abs(end)):
             nxt = schedule.next_switch(a)
             b = end if nxt >= end - TIME_TOL * max(1.0, abs(end)) else nxt
             g = schedule.graph_at(a)
-            W = self.generator_matrix(g, b - a) @ W @ self.pattern_matrix(b - a).T
+            pair = (self.generator_matrix(g, b - a), self.pattern_matrix(b - a).T)
+            if a == t and b == end:
+                self._gen_fast[(g, h)] = pair
+            W = pair[0] @ W @ pair[1]
             a = b
         return W
 

@@ -179,6 +179,7 @@ class PositiveConsensusEnv(ParallelEnv):
         dist = scenario.disturbance if disturbance is None else disturbance
         self.disturbance = make_disturbance(dist, scenario.agents[0].q)
         self.engine = Engine(scenario, self.disturbance)
+        self._pattern_step = self.engine.pattern_matrix(self.dt)
 
         self.possible_agents = scenario.agent_names
         self.agents: list[str] = []
@@ -213,6 +214,16 @@ class PositiveConsensusEnv(ParallelEnv):
         self._idx_nb = (base[:, None] + gen + np.arange(l)).ravel()
         self._idx_deg = base + gen + l
         self._degrees = [g.degrees for g in sc.graphs]
+        names = self.possible_agents
+        self._obs_slices = [
+            (a, int(self._obs_start[i]), int(self._obs_start[i + 1])) for i, a in enumerate(names)
+        ]
+        self._x_slices = [
+            (a, int(eng.x_start[i]), int(eng.x_start[i + 1])) for i, a in enumerate(names)
+        ]
+        self._act_shapes = [(int(m),) for m in eng.m]
+        self._no_clip = np.zeros(N, dtype=bool)
+        self._no_clip.setflags(write=False)
         self._obs_spaces = {}
         self._act_spaces = {}
         for i, a in enumerate(self.possible_agents):
@@ -298,7 +309,8 @@ class PositiveConsensusEnv(ParallelEnv):
         self._t = 0.0
         self._k = 0
         self.agents = list(self.possible_agents)
-        self._clipped = np.zeros(sc.n_agents, dtype=bool)
+        self._agent_set = set(self.agents)
+        self._clipped = self._no_clip
         self._graph = self._schedule.graph_at(0.0)
         obs, infos, _ = self._observe()
         if self.render_mode is not None:
@@ -327,7 +339,7 @@ class PositiveConsensusEnv(ParallelEnv):
         self._x = eng.step_agents(self._x, u, t, h)
         if self.reference == "generator":
             self._W = eng.step_generator(self._W, t, h, self._schedule)
-        self._x0 = eng.pattern_matrix(h) @ self._x0
+        self._x0 = self._pattern_step @ self._x0
         self._k += 1
         self._t = self._k * h
         self._graph = self._schedule.graph_at(self._t)
@@ -351,47 +363,62 @@ class PositiveConsensusEnv(ParallelEnv):
             raise ValidationError(
                 f"actions must be a mapping agent -> array; found {type(actions).__name__}"
             )
-        if len(actions) != len(self.agents) or actions.keys() != set(self.agents):
+        if actions.keys() != self._agent_set:
             missing = [a for a in self.agents if a not in actions]
-            extra = sorted(set(actions) - set(self.agents), key=str)
+            extra = sorted(set(actions) - self._agent_set, key=str)
             raise ValidationError(
                 f"actions: missing agent(s) {missing}, unexpected key(s) {extra}"
                 if missing
                 else f"actions: unexpected key(s) {extra}"
             )
-        eng = self.engine
-        parts = []
-        for i, a in enumerate(self.possible_agents):
+        vals = [actions[a] for a in self.possible_agents]
+        u = None
+        # Fast path: every action already an array of the right shape.
+        if all(
+            type(v) is np.ndarray and v.shape == s
+            for v, s in zip(vals, self._act_shapes, strict=True)
+        ):
             try:
-                ui = np.asarray(actions[a], dtype=np.float64)
+                u = np.concatenate(vals, dtype=np.float64)
             except (TypeError, ValueError):
-                raise ValidationError(f"{a}: action is not numeric: {actions[a]!r}") from None
-            if ui.shape != (eng.m[i],):
-                if ui.size == eng.m[i] and ui.ndim <= 1:
-                    ui = ui.reshape(eng.m[i])
-                else:
-                    raise ValidationError(
-                        f"{a}: action has shape {ui.shape}; expected ({eng.m[i]},)"
-                    )
-            parts.append(ui)
-        u = np.concatenate(parts)
+                u = None
+        if u is None:
+            u = np.concatenate(
+                [
+                    self._one_action(a, v, s)
+                    for a, v, s in zip(self.possible_agents, vals, self._act_shapes, strict=True)
+                ]
+            )
         if not np.isfinite(u).all():
+            eng = self.engine
             bad = next(
                 a
-                for a, p in zip(self.possible_agents, parts, strict=True)
-                if not np.isfinite(p).all()
+                for i, a in enumerate(self.possible_agents)
+                if not np.isfinite(u[eng.u_start[i] : eng.u_start[i + 1]]).all()
             )
             raise ValidationError(
                 f"{bad}: action contains NaN or infinite values: {actions[bad]!r}"
             )
         b = self.action_bound
-        over = np.abs(u) > b
-        if over.any():
+        if np.abs(u).max() > b:
+            self._clipped = np.logical_or.reduceat(np.abs(u) > b, self.engine.u_start[:-1])
             u = np.clip(u, -b, b)
-            self._clipped = np.logical_or.reduceat(over, eng.u_start[:-1])
         else:
-            self._clipped = np.zeros(len(parts), dtype=bool)
+            self._clipped = self._no_clip
         return u
+
+    @staticmethod
+    def _one_action(agent: str, value: Any, shape: tuple[int]) -> Array:
+        """Check and convert one agent's action (the slow path, with the error messages)."""
+        try:
+            ui = np.asarray(value, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValidationError(f"{agent}: action is not numeric: {value!r}") from None
+        if ui.shape != shape:
+            if ui.size == shape[0] and ui.ndim <= 1:
+                return ui.reshape(shape)
+            raise ValidationError(f"{agent}: action has shape {ui.shape}; expected {shape}")
+        return ui
 
     # --- observations -------------------------------------------------------------------------
 
@@ -408,24 +435,25 @@ class PositiveConsensusEnv(ParallelEnv):
             buf[self._idx_c0w] = (W @ self.scenario.pattern.C0.T).ravel()
         buf[self._idx_nb] = (-(lap @ Y)).ravel()
         buf[self._idx_deg] = self._degrees[self._graph]
-        st = self._obs_start
-        obs = {a: buf[st[i] : st[i + 1]] for i, a in enumerate(self.possible_agents)}
+        obs = {a: buf[s:e] for a, s, e in self._obs_slices}
         viol = eng.most_negative(x)
         d = self.disturbance(self._t)
-        xs = eng.x_start
+        t, g = self._t, self._graph
         infos = {
             a: {
-                "t": self._t,
-                "x": x[xs[i] : xs[i + 1]],
-                "y": Y[i],
+                "t": t,
+                "x": x[s:e],
+                "y": y,
                 "y0": y0,
-                "e": E[i],
+                "e": err,
                 "d": d,
-                "graph": self._graph,
-                "positivity_violation": float(viol[i]),
-                "action_clipped": bool(self._clipped[i]),
+                "graph": g,
+                "positivity_violation": v,
+                "action_clipped": c,
             }
-            for i, a in enumerate(self.possible_agents)
+            for (a, s, e), y, err, v, c in zip(
+                self._x_slices, Y, E, viol.tolist(), self._clipped.tolist(), strict=True
+            )
         }
         return obs, infos, ((E * E).sum(axis=1), viol)
 
