@@ -1,0 +1,142 @@
+"""PPO with parameter sharing on posc_env (CleanRL-style script around stable-baselines3's PPO).
+
+    python -m train.ppo --seed 0                      # the shipped checkpoint checkpoints/ppo_s0
+    python -m train.ppo --seed 1 --total-timesteps 20000 --save-dir /tmp/ppo
+    python -m train.ppo --mode independent            # one learner per agent (see train.common)
+
+Every agent of every env copy is one slot of :class:`posc_env.sb3.SharedPolicyVecEnv`; one
+network (with a one-hot agent id in its input) acts for all of them. Writes TensorBoard logs to
+``runs/<run_name>``, and ``model.zip``, ``vecnormalize.pkl``, ``progress.csv`` and
+``config.json`` (all arguments, the env, the git commit, wall time) to ``--save-dir``.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from train import common
+
+
+@dataclass
+class Args:
+    exp_name: str = "ppo"
+    """name of this experiment (part of the run name)"""
+    seed: int = 0
+    """seed of torch, numpy, python and the envs (copy c gets seed + c)"""
+    scenario: str = "paper"
+    """scenario name (posc_env.parallel_env(scenario=...))"""
+    dt: float = common.BENCH_ENV["dt"]
+    """sampling period of the env in seconds (0.5 s: the RL-friendly benchmark config)"""
+    max_cycles: int = common.BENCH_ENV["max_cycles"]
+    """episode length in steps (200 steps of 0.5 s = 100 s)"""
+    observation: str = common.BENCH_ENV["observation"]
+    """what an agent observes of itself: 'state' (x_i) or 'output' (y_i)"""
+    reference: str = common.BENCH_ENV["reference"]
+    """'generator' (w_i and C0 w_i in the observation) or 'none'"""
+    positivity: str = common.BENCH_ENV["positivity"]
+    """'monitor' (penalise negative states in the reward) or 'terminate' (end the episode)"""
+    disturbance: str = "mixed"
+    """'none', 'abs_sin' (d = |sin(0.01 t)|) or 'mixed' (copies alternate the two)"""
+    mode: str = "shared"
+    """'shared' (one network for all agents) or 'independent' (one learner per agent)"""
+    total_timesteps: int = 1_000_000
+    """agent-steps to train for (each env step of a copy counts 8, one per agent)"""
+    n_envs: int = 2
+    """env copies run side by side (slots = 8 * n_envs)"""
+    action_scale: float = common.ACTION_SCALE
+    """input magnitude that the action 1.0 stands for (u_i = action_scale * a_i)"""
+    normalize: bool = True
+    """VecNormalize the observations and rewards (statistics saved with the checkpoint)"""
+    learning_rate: float = 3e-4
+    """Adam learning rate"""
+    n_steps: int = 128
+    """steps per slot per rollout (rollout = n_steps * 8 * n_envs agent-steps)"""
+    batch_size: int = 256
+    """minibatch size"""
+    n_epochs: int = 10
+    """epochs over each rollout"""
+    gamma: float = 0.99
+    """discount factor (horizon ~100 steps = 50 s)"""
+    gae_lambda: float = 0.95
+    """GAE lambda"""
+    clip_range: float = 0.2
+    """PPO clipping coefficient"""
+    ent_coef: float = 0.0
+    """entropy bonus"""
+    vf_coef: float = 0.5
+    """value-loss weight"""
+    max_grad_norm: float = 0.5
+    """gradient-norm clip"""
+    log_std_init: float = -1.0
+    """initial log std of the Gaussian policy (std 0.37 of the action range)"""
+    net_width: int = 64
+    """units per hidden layer (two layers, separate policy and value networks)"""
+    threads: int = 1
+    """torch CPU threads"""
+    tensorboard: bool = True
+    """write TensorBoard logs under runs_dir"""
+    runs_dir: str = "runs"
+    """where TensorBoard logs go"""
+    save_dir: str = ""
+    """where the checkpoint goes (default checkpoints/ppo_s<seed>)"""
+    progress_bar: bool = True
+    """show SB3's progress bar (tqdm + rich)"""
+
+
+def make_model(args: Args, venv, logger=None):
+    from stable_baselines3 import PPO
+
+    model = PPO(
+        "MlpPolicy",
+        venv,
+        learning_rate=args.learning_rate,
+        n_steps=args.n_steps,
+        batch_size=args.batch_size,
+        n_epochs=args.n_epochs,
+        gamma=args.gamma,
+        gae_lambda=args.gae_lambda,
+        clip_range=args.clip_range,
+        ent_coef=args.ent_coef,
+        vf_coef=args.vf_coef,
+        max_grad_norm=args.max_grad_norm,
+        policy_kwargs={
+            "log_std_init": args.log_std_init,
+            "net_arch": {"pi": [args.net_width] * 2, "vf": [args.net_width] * 2},
+        },
+        seed=args.seed,
+        device="cpu",
+        verbose=0,
+    )
+    if logger is not None:
+        model.set_logger(logger)
+    return model
+
+
+def main(argv: list[str] | None = None) -> dict:
+    argv = sys.argv[1:] if argv is None else argv
+    args = common.parse_args(Args, argv, description=__doc__.split("\n")[0])
+    common.seed_everything(args.seed, args.threads)
+    save_dir = common.default_save_dir(args, "ppo")
+    save_dir.mkdir(parents=True, exist_ok=True)
+    if args.mode == "independent":
+        return common.train_independent(args, "ppo", make_model, save_dir, argv)
+    common.check_mode(args.mode)
+    venv = common.make_vec_env(args)
+    logger, run = common.make_logger(args, "ppo", save_dir)
+    model = make_model(args, venv, logger)
+    t0 = time.perf_counter()
+    model.learn(total_timesteps=args.total_timesteps, progress_bar=args.progress_bar)
+    wall = time.perf_counter() - t0
+    config = common.save_run(model, venv, args, "ppo", save_dir, wall, run, argv)
+    print(
+        f"ppo seed {args.seed}: {config['total_timesteps']} steps in {wall:.1f} s "
+        f"({config['fps']:.0f} steps/s) -> {Path(save_dir)}"
+    )
+    return config
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,142 @@
+"""SAC with parameter sharing on posc_env (CleanRL-style script around stable-baselines3's SAC).
+
+    python -m train.sac --seed 0                      # the shipped checkpoint checkpoints/sac_s0
+    python -m train.sac --seed 1 --total-timesteps 20000 --save-dir /tmp/sac
+    python -m train.sac --mode independent            # one learner per agent (see train.common)
+
+Every agent of every env copy is one slot of :class:`posc_env.sb3.SharedPolicyVecEnv`; one
+actor and one pair of critics (with a one-hot agent id in their input) serve all agents, and
+every agent's transition goes into the one replay buffer. Time-limit ends are stored as
+truncations (``handle_timeout_termination``), so the critic bootstraps through them. Writes
+TensorBoard logs to ``runs/<run_name>``, and ``model.zip``, ``vecnormalize.pkl``,
+``progress.csv`` and ``config.json`` to ``--save-dir``.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from train import common
+
+
+@dataclass
+class Args:
+    exp_name: str = "sac"
+    """name of this experiment (part of the run name)"""
+    seed: int = 0
+    """seed of torch, numpy, python and the envs (copy c gets seed + c)"""
+    scenario: str = "paper"
+    """scenario name (posc_env.parallel_env(scenario=...))"""
+    dt: float = common.BENCH_ENV["dt"]
+    """sampling period of the env in seconds (0.5 s: the RL-friendly benchmark config)"""
+    max_cycles: int = common.BENCH_ENV["max_cycles"]
+    """episode length in steps (200 steps of 0.5 s = 100 s)"""
+    observation: str = common.BENCH_ENV["observation"]
+    """what an agent observes of itself: 'state' (x_i) or 'output' (y_i)"""
+    reference: str = common.BENCH_ENV["reference"]
+    """'generator' (w_i and C0 w_i in the observation) or 'none'"""
+    positivity: str = common.BENCH_ENV["positivity"]
+    """'monitor' (penalise negative states in the reward) or 'terminate' (end the episode)"""
+    disturbance: str = "mixed"
+    """'none', 'abs_sin' (d = |sin(0.01 t)|) or 'mixed' (copies alternate the two)"""
+    mode: str = "shared"
+    """'shared' (one network for all agents) or 'independent' (one learner per agent)"""
+    total_timesteps: int = 200_000
+    """agent-steps to train for (each env step of a copy counts 8, one per agent)"""
+    n_envs: int = 2
+    """env copies run side by side (slots = 8 * n_envs)"""
+    action_scale: float = common.ACTION_SCALE
+    """input magnitude that the action 1.0 stands for (u_i = action_scale * tanh-squashed a_i)"""
+    normalize: bool = True
+    """VecNormalize the observations and rewards (statistics saved with the checkpoint)"""
+    learning_rate: float = 1e-3
+    """Adam learning rate (actor, critics and entropy coefficient)"""
+    buffer_size: int = 200_000
+    """replay buffer size in agent-transitions"""
+    learning_starts: int = 4_000
+    """agent-steps of uniform-random actions before learning starts"""
+    batch_size: int = 256
+    """minibatch size"""
+    tau: float = 0.005
+    """target-network soft-update rate"""
+    gamma: float = 0.99
+    """discount factor (horizon ~100 steps = 50 s)"""
+    train_freq: int = 1
+    """update every this many vector steps (one vector step = 8 * n_envs agent-steps)"""
+    gradient_steps: int = 2
+    """gradient steps per update"""
+    ent_coef: str = "auto"
+    """entropy coefficient ('auto' tunes it to the target entropy)"""
+    net_width: int = 64
+    """units per hidden layer (two layers, actor and critics alike)"""
+    threads: int = 1
+    """torch CPU threads"""
+    tensorboard: bool = True
+    """write TensorBoard logs under runs_dir"""
+    runs_dir: str = "runs"
+    """where TensorBoard logs go"""
+    save_dir: str = ""
+    """where the checkpoint goes (default checkpoints/sac_s<seed>)"""
+    progress_bar: bool = True
+    """show SB3's progress bar (tqdm + rich)"""
+
+
+def make_model(args: Args, venv, logger=None):
+    from stable_baselines3 import SAC
+
+    ent = args.ent_coef if args.ent_coef.startswith("auto") else float(args.ent_coef)
+    model = SAC(
+        "MlpPolicy",
+        venv,
+        learning_rate=args.learning_rate,
+        buffer_size=args.buffer_size,
+        learning_starts=args.learning_starts,
+        batch_size=args.batch_size,
+        tau=args.tau,
+        gamma=args.gamma,
+        train_freq=args.train_freq,
+        gradient_steps=args.gradient_steps,
+        ent_coef=ent,
+        policy_kwargs={"net_arch": [args.net_width] * 2},
+        seed=args.seed,
+        device="cpu",
+        verbose=0,
+    )
+    if logger is not None:
+        model.set_logger(logger)
+    return model
+
+
+def main(argv: list[str] | None = None) -> dict:
+    argv = sys.argv[1:] if argv is None else argv
+    args = common.parse_args(Args, argv, description=__doc__.split("\n")[0])
+    common.seed_everything(args.seed, args.threads)
+    save_dir = common.default_save_dir(args, "sac")
+    save_dir.mkdir(parents=True, exist_ok=True)
+    if args.mode == "independent":
+        return common.train_independent(args, "sac", make_model, save_dir, argv)
+    common.check_mode(args.mode)
+    venv = common.make_vec_env(args)
+    logger, run = common.make_logger(args, "sac", save_dir)
+    model = make_model(args, venv, logger)
+    t0 = time.perf_counter()
+    # One log row per round of episodes (all slots of a copy finish together).
+    model.learn(
+        total_timesteps=args.total_timesteps,
+        progress_bar=args.progress_bar,
+        log_interval=venv.num_envs,
+    )
+    wall = time.perf_counter() - t0
+    config = common.save_run(model, venv, args, "sac", save_dir, wall, run, argv)
+    print(
+        f"sac seed {args.seed}: {config['total_timesteps']} steps in {wall:.1f} s "
+        f"({config['fps']:.0f} steps/s) -> {Path(save_dir)}"
+    )
+    return config
+
+
+if __name__ == "__main__":
+    main()
