@@ -1,0 +1,253 @@
+"""Design toolbox: regulator equations, Lemma 1, Theorem 1 / Corollary 1 / Theorem 2 gains.
+
+Quick start::
+
+    from posc_env import scenarios
+    from posc_env.control import design, paper_design
+
+    sc = scenarios.paper()
+    d = design(sc, feedback="output")          # gains computed afresh, verified
+    p = paper_design(sc)                       # the published gains, verified the same way
+    d.agents["agent_1"].certificate.l2_gain    # whole-loop L2 gain from d to e_1
+
+Every :class:`Design` returned here passed :func:`verify_gains` for every agent type; an
+infeasible problem or a failed check raises :class:`~posc_env.errors.DesignError` naming the
+agent (or graph, or pattern) and the condition.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+from ..errors import DesignError
+from ..scenario import Scenario
+from ..validation import check_choice, check_positive_scalar
+from .assumptions import AssumptionReport, check_assumptions
+from .gains import AgentGains, Certificate, Design
+from .generator import algebraic_connectivity, check_generator_gain, lemma1_bound
+from .regulator import solve_regulator
+from .synthesis import (
+    MARGIN,
+    Q_MAX,
+    certificate_from_gains,
+    corollary1,
+    diagonal_lmi,
+    theorem1,
+    theorem2,
+)
+from .verification import (
+    frequency_sweep_gain,
+    tracking_loop,
+    verify_gains,
+    zero_frequency_gain,
+)
+
+__all__ = [
+    "AgentGains",
+    "AssumptionReport",
+    "Certificate",
+    "Design",
+    "algebraic_connectivity",
+    "certificate_from_gains",
+    "check_assumptions",
+    "check_generator_gain",
+    "corollary1",
+    "design",
+    "diagonal_lmi",
+    "frequency_sweep_gain",
+    "lemma1_bound",
+    "paper_design",
+    "solve_regulator",
+    "theorem1",
+    "theorem2",
+    "tracking_loop",
+    "verify_gains",
+    "zero_frequency_gain",
+]
+
+FEEDBACKS = ("output", "state")
+#: Residual accepted for published gains, printed to four decimals.
+PUBLISHED_TOL = 1e-3
+
+
+def design(
+    scenario: Scenario,
+    feedback: str = "output",
+    gamma: float | None = None,
+    margin: float = MARGIN,
+    q_max: float = Q_MAX,
+) -> Design:
+    """Design and verify the distributed controller of a scenario.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    feedback : {"output", "state"}
+        Observer-based output feedback (Theorem 2, eq. ``con-obs-2``) or state feedback
+        (Theorem 1 / Corollary 1, eq. ``con-obs-1``).
+    gamma : float, optional
+        L2 level. None: ``scenario.gamma``; if that is None too, or ``gamma = inf``, no level is
+        claimed (Corollary 1 for state feedback; Theorem 2's inequalities with Corollary 1's in
+        place of the gamma-inequality for output feedback). The whole loop's gain is always
+        measured and reported in each certificate.
+    margin : float
+        Strictness of every matrix inequality (``<= -margin I``).
+    q_max : float
+        Upper bound of the entries of Q and P (the scale; see :mod:`.synthesis`).
+
+    Returns
+    -------
+    Design
+        ``source="designed"``, ``mu = scenario.generator_gain``; agents of one type share one
+        design (:meth:`Scenario.agent_types`). ``info`` holds ``lambda2`` (per graph),
+        ``lemma1_bound``, ``types`` (agent names per type), ``theorem``, ``l2_gain`` (per type,
+        by first agent), ``solve_time_s``.
+
+    Raises
+    ------
+    DesignError
+        A failed assumption, a generator gain below Lemma 1's bound, infeasible inequalities or
+        a failed verification, naming where.
+    """
+    t0 = time.perf_counter()
+    fb = check_choice(feedback, "feedback", FEEDBACKS)
+    gam = _gamma(scenario, gamma)
+    margin = check_positive_scalar(margin, "margin")
+    q_max = check_positive_scalar(q_max, "q_max")
+    report = check_assumptions(scenario)
+    bound = check_generator_gain(
+        scenario.generator_gain, scenario.pattern.A0, lambdas=report.lambda2
+    )
+    per_type: list[AgentGains] = []
+    for group, (X, U) in zip(report.types, report.regulator, strict=True):
+        agent = scenario.agents[group[0]]
+        kw: dict[str, Any] = {"X": X, "U": U, "margin": margin, "q_max": q_max}
+        if fb == "state":
+            if gam is None:
+                g = corollary1(agent, scenario.pattern, **kw)
+            else:
+                g = theorem1(agent, scenario.pattern, gam, **kw)
+        else:
+            g = theorem2(agent, scenario.pattern, gam, **kw)
+        per_type.append(g)
+    if fb == "state":
+        theorem = "Corollary 1" if gam is None else "Theorem 1"
+    else:
+        theorem = "Theorem 2" if gam is not None else "Theorem 2 (no gamma)"
+    return _build(scenario, fb, "designed", gam, report, per_type, bound, theorem, t0)
+
+
+def paper_design(scenario: Scenario, feedback: str = "output") -> Design:
+    """The published gains of a scenario (``scenario.published``), verified like :func:`design`.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        One carrying published ``X``, ``U``, ``K1``, ``K2``, ``K3`` (:func:`scenarios.paper`).
+    feedback : {"output", "state"}
+        ``"state"`` uses ``K1``, ``K2`` in eq. ``con-obs-1`` and drops ``K3``.
+
+    Returns
+    -------
+    Design
+        ``source="paper"``; ``gamma = scenario.gamma``. Certificates carry ``Q`` (and ``P``)
+        rebuilt from ``K1 = -B^T Q^{-1}`` (``K3 = P^{-1} C^T``), with notes where they do not
+        satisfy the paper's inequality; the checks use the published X, U to their printed
+        accuracy (residual <= 1e-3).
+
+    Raises
+    ------
+    DesignError
+        When the published gains fail a check, or the scenario carries none.
+    """
+    from ..scenarios import published_for
+
+    t0 = time.perf_counter()
+    fb = check_choice(feedback, "feedback", FEEDBACKS)
+    if not scenario.published:
+        raise DesignError(f"scenario {scenario.name!r} carries no published gains")
+    gam = scenario.gamma
+    report = check_assumptions(scenario)
+    bound = check_generator_gain(
+        scenario.generator_gain, scenario.pattern.A0, lambdas=report.lambda2
+    )
+    pub = {k: published_for(scenario, k) for k in ("X", "U", "K1", "K2", "K3")}
+    theorem = ("Theorem 2" if fb == "output" else "Theorem 1") if gam else "Corollary 1"
+    per_type = []
+    for group in report.types:
+        agent = scenario.agents[group[0]]
+        name = agent.name
+        X, U, K1, K2 = (pub[k][name] for k in ("X", "U", "K1", "K2"))
+        K3 = pub["K3"][name] if fb == "output" else None
+        Q, P = certificate_from_gains(agent, K1, K3, gam)
+        cert = verify_gains(
+            agent,
+            scenario.pattern,
+            X,
+            U,
+            K1,
+            K2,
+            K3,
+            gamma=gam,
+            Q=Q,
+            P=P,
+            regulator_tol=PUBLISHED_TOL,
+            theorem=theorem,
+        )
+        per_type.append(AgentGains(name, X, U, K1, K2, K3, cert))
+    return _build(scenario, fb, "paper", gam, report, per_type, bound, theorem, t0)
+
+
+def _gamma(scenario: Scenario, gamma: float | None) -> float | None:
+    if gamma is None:
+        return scenario.gamma
+    if isinstance(gamma, (int, float)) and not isinstance(gamma, bool) and math.isinf(gamma):
+        return None
+    return check_positive_scalar(gamma, "gamma")
+
+
+def _build(
+    scenario: Scenario,
+    fb: str,
+    source: str,
+    gam: float | None,
+    report: AssumptionReport,
+    per_type: list[AgentGains],
+    bound: float,
+    theorem: str,
+    t0: float,
+) -> Design:
+    agents: dict[str, AgentGains] = {}
+    owner = {}
+    for k, group in enumerate(report.types):
+        for i in group:
+            owner[i] = k
+    for i, a in enumerate(scenario.agents):
+        g = per_type[owner[i]]
+        agents[a.name] = g if g.name == a.name else _renamed(g, a.name)
+    names = scenario.agent_names
+    info = {
+        "lambda2": list(report.lambda2),
+        "lemma1_bound": bound,
+        "types": [[names[i] for i in group] for group in report.types],
+        "theorem": theorem,
+        "l2_gain": {
+            names[group[0]]: g.certificate.l2_gain
+            for group, g in zip(report.types, per_type, strict=True)
+        },
+        "solve_time_s": time.perf_counter() - t0,
+    }
+    return Design(
+        feedback=fb,
+        source=source,
+        gamma=gam,
+        mu=float(scenario.generator_gain),
+        agents=agents,
+        info=info,
+    )
+
+
+def _renamed(g: AgentGains, name: str) -> AgentGains:
+    return AgentGains(name, g.X, g.U, g.K1, g.K2, g.K3, g.certificate)
