@@ -88,9 +88,12 @@ class Renderer:
             names = sc.agent_names
             y = np.array([[h[1][a]["y"][0] for a in names] for h in history])
             y0 = np.array([h[1][names[0]]["y0"][0] for h in history])
-            ax.plot(t, y, lw=1.0)
+            lines = ax.plot(t, y, lw=1.0)
+            if len(names) <= 10:
+                for line, name in zip(lines, names, strict=True):
+                    line.set_label(name.replace("agent_", "y_"))
             ax.plot(t, y0, "k--", lw=1.5, label="y0(t)")
-            ax.legend(loc="upper left", fontsize=8)
+            ax.legend(loc="upper left", fontsize=7, ncol=3)
             ax.set_title(f"outputs y_i (first component), t = {t[-1]:.2f} s", fontsize=10)
         ax.set_xlabel("t [s]")
         self.fig.canvas.draw()
