@@ -2,20 +2,33 @@
 
 from __future__ import annotations
 
+import functools
 import itertools
 
 import numpy as np
 import pytest
 from scipy.linalg import expm
-from test_policy import make_design
 
 import posc_env
 from posc_env import metrics
 from posc_env.closed_loop import ClosedLoop, simulate
+from posc_env.control import design, paper_design
 from posc_env.control.policy import ReferencePolicy
 from posc_env.errors import ValidationError
 from posc_env.rollout import rollout
 from posc_env.scenarios import paper
+
+
+@functools.cache
+def _cached(source, feedback):
+    sc = paper()
+    return design(sc, feedback=feedback) if source == "designed" else paper_design(sc, feedback)
+
+
+def make_design(scenario, source="designed", feedback="output"):
+    """Gains for the paper scenario (``posc_env.control.design`` / ``paper_design``), cached."""
+    assert scenario.name == "paper"
+    return _cached(source, feedback)
 
 
 @pytest.fixture(scope="module")
@@ -101,9 +114,9 @@ def test_env_converges_linearly_in_dt(scenario, feedback):
         )
         r_env = rollout(env, ReferencePolicy(env, design), seed=11)
         r_ct = loop.run(r_env.t, x0=r_env.x[0], disturbance="abs_sin").rollout
-        gaps.append(np.abs(r_env.x - r_ct.x).max())
+        gaps.append(np.abs(r_env.x - r_ct.x).max() / np.abs(r_ct.x).max())
     assert gaps[1] <= 0.55 * gaps[0] and gaps[2] <= 0.55 * gaps[1], gaps
-    assert gaps[2] < 0.2
+    assert gaps[2] < 0.05, gaps  # relative to the largest state
 
 
 def test_rollout_parity_with_the_env(scenario):

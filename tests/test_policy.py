@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 
 import numpy as np
@@ -10,40 +11,24 @@ import pytest
 from scipy.integrate import solve_ivp
 
 import posc_env
-from posc_env.control.gains import AgentGains, Certificate, Design
+from posc_env.control import design, paper_design
 from posc_env.control.policy import ReferencePolicy, observer_matrices
 from posc_env.errors import ValidationError
 from posc_env.metrics import positivity
 from posc_env.rollout import rollout
-from posc_env.scenarios import paper, published_for
+from posc_env.scenarios import paper
 
 
-def exact_regulator(agent, pattern):
-    """(X, U) solving A X + B U - X A0 = 0, C X = C0 exactly (least squares, consistent)."""
-    n, m, n0 = agent.n, agent.m, pattern.n0
-    I0 = np.eye(n0)
-    top = np.hstack([np.kron(I0, agent.A) - np.kron(pattern.A0.T, np.eye(n)), np.kron(I0, agent.B)])
-    bottom = np.hstack([np.kron(I0, agent.C), np.zeros((agent.l * n0, m * n0))])
-    rhs = np.concatenate([np.zeros(n * n0), pattern.C0.ravel(order="F")])
-    sol = np.linalg.lstsq(np.vstack([top, bottom]), rhs, rcond=None)[0]
-    return sol[: n * n0].reshape((n, n0), order="F"), sol[n * n0 :].reshape((m, n0), order="F")
+@functools.cache
+def _cached(source, feedback):
+    sc = paper()
+    return design(sc, feedback=feedback) if source == "designed" else paper_design(sc, feedback)
 
 
-def make_design(scenario, source="paper", feedback="output"):
-    """The published gains, or the published K1, K3 with an exact regulator (a stand-in for
-    ``posc_env.control.design`` on the paper scenario)."""
-    pub = {k: published_for(scenario, k) for k in ("X", "U", "K1", "K2", "K3")}
-    cert = Certificate(None, None, {}, None, 4.0)
-    agents = {}
-    for a in scenario.agents:
-        X, U, K1 = pub["X"][a.name], pub["U"][a.name], pub["K1"][a.name]
-        K2 = pub["K2"][a.name]
-        if source == "designed":
-            X, U = exact_regulator(a, scenario.pattern)
-            K2 = U - K1 @ X
-        K3 = pub["K3"][a.name] if feedback == "output" else None
-        agents[a.name] = AgentGains(a.name, X, U, K1, K2, K3, cert)
-    return Design(feedback, source, 4.0, scenario.generator_gain, agents)
+def make_design(scenario, source="designed", feedback="output"):
+    """Gains for the paper scenario (``posc_env.control.design`` / ``paper_design``), cached."""
+    assert scenario.name == "paper"
+    return _cached(source, feedback)
 
 
 @pytest.fixture(scope="module")
@@ -255,3 +240,13 @@ def test_predict_is_fast(design_out):
         _, state = pol.predict(obs, state)
     per_call = (time.perf_counter() - start) / 2000
     assert per_call < 5e-4, f"{per_call * 1e6:.0f} µs per predict"
+
+
+@pytest.mark.parametrize("source", ["designed", "paper"])
+@pytest.mark.parametrize("feedback", ["output", "state"])
+def test_named_gain_sources(source, feedback):
+    env = posc_env.parallel_env(observation="state")
+    pol = ReferencePolicy(env, source, feedback=feedback)
+    assert (pol.design.source, pol.design.feedback, pol.feedback) == (source, feedback, feedback)
+    assert ReferencePolicy(env).design.source == "designed"  # the default
+    assert ReferencePolicy(env).feedback == "output"
