@@ -192,15 +192,13 @@ def verify_gains(
             f"{name}: K2 must equal U - K1 X; they differ by {k2_dev:.3g} > {regulator_tol:.3g}"
         )
     margins["regulator"] = regulator_tol - max(resid, k2_dev)
-    for label, mat in (("X", X), ("U", U), ("K2", K2)):
+    for label, mat in (("X", X), ("U", U), ("minus_K1", -K1), ("K2", K2)):
         low = float(mat.min(initial=0.0))
         margins[f"{label}_nonneg"] = low
         if low < -METZLER_TOL:
+            if label == "minus_K1":
+                raise DesignError(f"{name}: -K1 must be nonnegative; {_worst(K1, 'K1', max)}")
             raise DesignError(f"{name}: {label} must be nonnegative; {_worst(mat, label, min)}")
-    low = float((-K1).min(initial=0.0))
-    margins["minus_K1_nonneg"] = low
-    if low < -METZLER_TOL:
-        raise DesignError(f"{name}: -K1 must be nonnegative; {_worst(K1, 'K1', max)}")
 
     Abar = agent.A + agent.B @ K1
     _metzler_hurwitz(Abar, "A + B K1", "AK1", name, margins)
