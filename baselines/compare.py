@@ -1,0 +1,512 @@
+"""Benchmark every policy on the same seeded episodes, with and without the disturbance.
+
+    python -m baselines.compare              # shipped checkpoints, 20 episodes (< 10 min, 2 cores)
+    python -m baselines.compare --retrain    # train 3 seeds of PPO and SAC afresh first
+    python -m baselines.compare --quick      # whole pipeline on a tiny budget (tests; < 2 min)
+
+Policies: zero input, local proportional consensus (:mod:`posc_env.baselines`), the reference
+controller (:class:`posc_env.control.policy.ReferencePolicy`: output and state feedback, designed
+and published gains), and PPO and SAC (parameter sharing, several training seeds each).
+
+Episode k of every policy starts from the env's seed ``eval_seed + k``: the same initial state
+and switching schedule for every policy, run twice -- with ``d = 0`` and with
+``d = |sin(0.01 t)|`` -- so the pair gives the empirical L2 gain
+``sqrt(∫||e_d - e_0||^2 / ∫||d||^2)`` (worst agent; see :func:`posc_env.metrics.l2_gain`).
+All runs use the benchmark env :data:`train.common.BENCH_ENV` (dt = 0.5 s, 200 steps).
+
+Writes ``benchmark.md``, ``benchmark.csv``, ``benchmark.json``, ``learning_curves.png`` and
+``trajectories.png`` to ``--out`` and prints the tables. Means carry 95% percentile-bootstrap
+intervals (seeded): over episodes, and for the RL rows over training seeds first and then
+episodes within each drawn seed, so seed-to-seed spread widens the interval.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import sys
+import tempfile
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import posc_env
+from posc_env import metrics
+from posc_env.baselines import CONSENSUS_GAIN, ConsensusPolicy, ZeroPolicy
+from posc_env.errors import ValidationError
+from train import common
+
+DISTURBANCES = ("none", "abs_sin")
+D_LABEL = {"none": "d = 0", "abs_sin": "d = |sin(0.01 t)|"}
+RL_ALGOS = ("ppo", "sac")
+
+
+@dataclass
+class Args:
+    episodes: int = 20
+    """evaluation episodes per policy (per training seed for the RL rows)"""
+    train_seeds: int = 3
+    """training seeds per RL algorithm (checkpoints <algo>_s0 ... _s<n-1>)"""
+    eval_seed: int = 10_000
+    """episode k resets the env with seed eval_seed + k (disjoint from training seeds)"""
+    checkpoints: str = "checkpoints"
+    """folder with the <algo>_s<seed> checkpoint folders"""
+    out: str = "results"
+    """where the tables and plots go"""
+    retrain: bool = False
+    """train the RL checkpoints afresh (train.ppo / train.sac defaults) before evaluating"""
+    quick: bool = False
+    """tiny budget: train tiny models into a temp dir, few episodes (for the tests)"""
+    bootstrap: int = 2000
+    """bootstrap resamples for the confidence intervals"""
+    ci_seed: int = 0
+    """seed of the bootstrap"""
+    plots: bool = True
+    """draw learning_curves.png and trajectories.png (needs matplotlib)"""
+    progress_bar: bool = True
+    """show a progress bar"""
+
+
+# --- the policies -------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Entry:
+    """One row of the table: a name and how to build its policy (or policies) for an env."""
+
+    key: str
+    label: str
+    kind: str  # "heuristic" | "reference" | "rl"
+    build: Any  # env -> policy, or list of (seed, env -> policy) for RL
+
+
+def reference_entries() -> tuple[list[Entry], str | None]:
+    """The reference controller's four variants (or none, with the reason)."""
+    try:
+        from posc_env.control.policy import ReferencePolicy
+    except ImportError as exc:  # pragma: no cover - depends on the control extra
+        return [], f"reference controller unavailable: {exc}"
+    out = []
+    for fb in ("output", "state"):
+        for gains in ("designed", "paper"):
+            out.append(
+                Entry(
+                    f"reference_{fb}_{gains}",
+                    f"reference, {fb} fb, {gains} gains",
+                    "reference",
+                    lambda env, g=gains, f=fb: ReferencePolicy(env, gains=g, feedback=f),
+                )
+            )
+    return out, None
+
+
+def rl_entries(ckpt_root: Path, seeds: int) -> list[Entry]:
+    from posc_env.sb3 import load_checkpoint
+
+    out = []
+    for algo in RL_ALGOS:
+        builds = []
+        for s in range(seeds):
+            folder = ckpt_root / f"{algo}_s{s}"
+            if not (folder / "config.json").is_file():
+                raise ValidationError(
+                    f"checkpoint {folder} not found; train it with `python -m train.{algo} "
+                    f"--seed {s}` or run `python -m baselines.compare --retrain`"
+                )
+            cfg = json.loads((folder / "config.json").read_text())
+            if cfg["env"] != common.BENCH_ENV:
+                raise ValidationError(
+                    f"checkpoint {folder} was trained on env {cfg['env']}; the benchmark "
+                    f"evaluates on {common.BENCH_ENV}"
+                )
+            builds.append((s, lambda env, f=folder: load_checkpoint(f, env)))
+        n = len(builds)
+        out.append(Entry(algo, f"{algo.upper()} (shared, {n} seeds)", "rl", builds))
+    return out
+
+
+def all_entries(ckpt_root: Path, seeds: int) -> tuple[list[Entry], list[str]]:
+    notes = []
+    entries = [
+        Entry("zero", "zero input", "heuristic", ZeroPolicy),
+        Entry(
+            "consensus",
+            f"consensus, k = {CONSENSUS_GAIN:g}",
+            "heuristic",
+            ConsensusPolicy,
+        ),
+    ]
+    ref, why = reference_entries()
+    entries += ref
+    if why:
+        notes.append(why)
+    entries += rl_entries(ckpt_root, seeds)
+    return entries, notes
+
+
+# --- training -----------------------------------------------------------------------------------
+
+QUICK_TRAIN = {
+    "ppo": ["--total-timesteps", "2048", "--n-steps", "64", "--batch-size", "256"],
+    "sac": ["--total-timesteps", "1024", "--learning-starts", "256", "--batch-size", "64"],
+}
+
+
+def train_all(root: Path, seeds: int, quick: bool, progress: bool) -> dict[str, float]:
+    """Train ``seeds`` seeds of PPO and SAC into ``root`` (one at a time); wall time per run."""
+    from train import ppo, sac
+
+    walls = {}
+    for algo, mod in (("ppo", ppo), ("sac", sac)):
+        for s in range(seeds):
+            argv = ["--seed", str(s), "--save-dir", str(root / f"{algo}_s{s}")]
+            argv += ["--progress-bar", str(progress and not quick).lower()]
+            if quick:
+                argv += QUICK_TRAIN[algo] + ["--tensorboard", "false"]
+            cfg = mod.main(argv)
+            walls[f"{algo}_s{s}"] = cfg["wall_time_s"]
+    return walls
+
+
+# --- evaluation -----------------------------------------------------------------------------------
+
+
+def bench_env(disturbance: str) -> Any:
+    return posc_env.parallel_env(disturbance=disturbance, **common.BENCH_ENV)
+
+
+def episode_scores(r0: Any, rd: Any) -> dict[str, dict[str, float]]:
+    """Per-disturbance scores of one paired episode (plus the L2 gain under "abs_sin")."""
+    out = {}
+    for key, r in (("none", r0), ("abs_sin", rd)):
+        s = metrics.summary(r)
+        out[key] = {
+            "ise": s["int_e2_total"],
+            "final_rms": float(np.sqrt(np.mean(np.square(s["rms_err_tail"])))),
+            "max_disagreement": s["max_disagreement"],
+            "viol_pct": 100.0 * s["positivity"]["violation_rate"],
+            "min_x": s["positivity"]["min_state"],
+            "effort": float(np.sum(s["control_effort"])),
+        }
+    out["abs_sin"]["l2_gain"] = metrics.l2_gain(rd, r0)["overall"]
+    return out
+
+
+def evaluate(entries: list[Entry], episodes: int, eval_seed: int, bar: Any) -> dict[str, Any]:
+    """Scores[key][group] = list of per-episode score dicts (group = training seed or 0)."""
+    envs = {d: bench_env(d) for d in DISTURBANCES}
+    scores: dict[str, Any] = {}
+    for e in entries:
+        groups = e.build if e.kind == "rl" else [(0, e.build)]
+        scores[e.key] = {}
+        for g, build in groups:
+            pols = {d: build(envs[d]) for d in DISTURBANCES}
+            eps = []
+            for k in range(episodes):
+                seed = eval_seed + k
+                r0 = posc_env.rollout(envs["none"], pols["none"], seed=seed)
+                rd = posc_env.rollout(envs["abs_sin"], pols["abs_sin"], seed=seed)
+                eps.append(episode_scores(r0, rd))
+                bar.update(1)
+            scores[e.key][g] = eps
+    return scores
+
+
+# --- statistics -----------------------------------------------------------------------------------
+
+
+def bootstrap_ci(
+    groups: list[np.ndarray], n: int, rng: np.random.Generator
+) -> tuple[float, float, float]:
+    """Mean and 95% percentile-bootstrap interval; two-level when there are several groups."""
+    allv = np.concatenate(groups)
+    mean = float(allv.mean())
+    if len(allv) < 2:
+        return mean, mean, mean
+    if len(groups) == 1:
+        v = groups[0]
+        idx = rng.integers(0, len(v), size=(n, len(v)))
+        stats = v[idx].mean(axis=1)
+    else:
+        G = len(groups)
+        stats = np.empty(n)
+        pick = rng.integers(0, G, size=(n, G))
+        for b in range(n):
+            parts = [groups[g][rng.integers(0, len(groups[g]), len(groups[g]))] for g in pick[b]]
+            stats[b] = np.concatenate(parts).mean()
+    lo, hi = np.percentile(stats, [2.5, 97.5])
+    return mean, float(lo), float(hi)
+
+
+COLUMNS = [  # key, header, format, statistic
+    ("ise", "∫‖e‖² dt", "{:.4g}", "mean"),
+    ("final_rms", "final RMS ‖e‖", "{:.3g}", "mean"),
+    ("max_disagreement", "max disagreement", "{:.3g}", "mean"),
+    ("viol_pct", "violations %", "{:.3g}", "mean"),
+    ("min_x", "min x (worst)", "{:.3g}", "min"),
+    ("effort", "∫‖u‖² dt", "{:.4g}", "mean"),
+]
+L2_COLUMNS = [
+    ("l2_gain", "L2 gain", "{:.3g}", "mean"),
+    ("l2_gain_max", "L2 gain (max)", "{:.3g}", "max"),
+]
+
+
+def aggregate(entries: list[Entry], scores: dict[str, Any], n_boot: int, seed: int) -> list[dict]:
+    rows = []
+    for ri, e in enumerate(entries):
+        for di, d in enumerate(DISTURBANCES):
+            cols = COLUMNS + (L2_COLUMNS if d == "abs_sin" else [])
+            row: dict[str, Any] = {"policy": e.key, "label": e.label, "disturbance": d}
+            groups = scores[e.key]
+            row["n_seeds"] = len(groups)
+            row["n_episodes"] = sum(len(v) for v in groups.values())
+            for ci, (key, _, _, stat) in enumerate(cols):
+                src = "l2_gain" if key == "l2_gain_max" else key
+                vals = [np.array([ep[d][src] for ep in eps]) for eps in groups.values()]
+                if stat == "mean":
+                    rng = np.random.default_rng([seed, ri, di, ci])
+                    m, lo, hi = bootstrap_ci(vals, n_boot, rng)
+                    row[key], row[key + "_lo"], row[key + "_hi"] = m, lo, hi
+                elif stat == "min":
+                    row[key] = float(np.concatenate(vals).min())
+                else:
+                    row[key] = float(np.concatenate(vals).max())
+            if e.kind == "rl":
+                row["per_seed_ise"] = {
+                    str(g): float(np.mean([ep[d]["ise"] for ep in eps]))
+                    for g, eps in groups.items()
+                }
+            rows.append(row)
+    return rows
+
+
+# --- output ---------------------------------------------------------------------------------------
+
+
+def _cell(row: dict, key: str, fmt: str) -> str:
+    if key + "_lo" in row:
+        lo, hi = fmt.format(row[key + "_lo"]), fmt.format(row[key + "_hi"])
+        return f"{fmt.format(row[key])} [{lo}, {hi}]"
+    return fmt.format(row[key])
+
+
+def markdown_tables(rows: list[dict], gamma: float | None) -> str:
+    out = []
+    for d in DISTURBANCES:
+        cols = COLUMNS + (L2_COLUMNS if d == "abs_sin" else [])
+        head = ["policy", *[h for _, h, _, _ in cols]]
+        if d == "abs_sin" and gamma is not None:
+            head.append(f"gain ≤ γ = {gamma:g}")
+        out.append(f"### {D_LABEL[d]}\n")
+        out.append("| " + " | ".join(head) + " |")
+        out.append("|" + "|".join(["---"] + ["---:"] * (len(head) - 1)) + "|")
+        for r in (r for r in rows if r["disturbance"] == d):
+            cells = [r["label"], *[_cell(r, k, f) for k, _, f, _ in cols]]
+            if d == "abs_sin" and gamma is not None:
+                cells.append("yes" if r["l2_gain_max"] <= gamma else "no")
+            out.append("| " + " | ".join(cells) + " |")
+        out.append("")
+    return "\n".join(out)
+
+
+def per_seed_table(rows: list[dict]) -> str:
+    rl = [r for r in rows if "per_seed_ise" in r]
+    if not rl:
+        return ""
+    seeds = sorted({s for r in rl for s in r["per_seed_ise"]}, key=int)
+    out = ["| policy | disturbance | " + " | ".join(f"seed {s}" for s in seeds) + " |"]
+    out.append("|---|---|" + "---:|" * len(seeds))
+    for r in rl:
+        cells = [f"{r['per_seed_ise'][s]:.4g}" for s in seeds]
+        out.append(f"| {r['label']} | {D_LABEL[r['disturbance']]} | " + " | ".join(cells) + " |")
+    return "\n".join(out) + "\n"
+
+
+CSV_KEYS = ["policy", "label", "disturbance", "n_seeds", "n_episodes"]
+
+
+def write_csv(rows: list[dict], path: Path) -> None:
+    keys = list(CSV_KEYS)
+    for k, _, _, stat in COLUMNS + L2_COLUMNS:
+        keys += [k, k + "_lo", k + "_hi"] if stat == "mean" else [k]
+    with path.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=keys, extrasaction="ignore")
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: _fmt_csv(r.get(k, "")) for k in keys})
+
+
+def _fmt_csv(v: Any) -> Any:
+    return f"{v:.10g}" if isinstance(v, float) else v
+
+
+# --- plots ---------------------------------------------------------------------------------------
+
+
+def plot_learning_curves(ckpt_root: Path, seeds: int, rows: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(RL_ALGOS), figsize=(11, 3.8), sharey=True)
+    ref = [r for r in rows if r["policy"] == "reference_output_designed"]
+    n_agents = len(bench_env("none").possible_agents)
+    for ax, algo in zip(axes, RL_ALGOS, strict=True):
+        for s in range(seeds):
+            f = ckpt_root / f"{algo}_s{s}" / "progress.csv"
+            if not f.is_file():
+                continue
+            data = [
+                (float(r["time/total_timesteps"]), float(r["rollout/ep_rew_mean"]))
+                for r in csv.DictReader(f.open())
+                if r.get("rollout/ep_rew_mean")
+            ]
+            if data:
+                x, y = zip(*data, strict=True)
+                ax.plot(x, y, lw=1.2, label=f"seed {s}")
+        if ref:
+            level = -np.mean([r["ise"] for r in ref]) / n_agents
+            ax.axhline(level, color="k", ls="--", lw=1, label="reference (−∫‖e‖²/N)")
+        ax.set_yscale("symlog", linthresh=10.0)
+        ax.set_title(f"{algo.upper()}: mean per-agent episode return")
+        ax.set_xlabel("agent-steps")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    axes[0].set_ylabel("rollout/ep_rew_mean")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_trajectories(entries: list[Entry], seed: int, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = len(entries)
+    cols = 4
+    rows_ = math.ceil(n / cols)
+    fig, axes = plt.subplots(rows_, cols, figsize=(4 * cols, 2.9 * rows_), sharex=True)
+    axes = np.atleast_1d(axes).ravel()
+    env = bench_env("none")
+    for ax, e in zip(axes, entries, strict=False):
+        build = e.build[0][1] if e.kind == "rl" else e.build
+        r = posc_env.rollout(env, build(env), seed=seed)
+        for i in range(r.y.shape[1]):
+            ax.plot(r.t, r.y[:, i, 0], lw=0.9)
+        ax.plot(r.t, r.y0[:, 0], "k--", lw=1.8, label="y0")
+        ax.set_title(e.label + (" (seed 0)" if e.kind == "rl" else ""), fontsize=9)
+        ax.grid(alpha=0.3)
+    for ax in axes[n:]:
+        ax.axis("off")
+    axes[0].legend(fontsize=8)
+    for ax in axes[-cols:]:
+        ax.set_xlabel("t [s]")
+    fig.suptitle(f"y_i(t) against y0(t), d = 0, episode seed {seed}", fontsize=11)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+# --- main -----------------------------------------------------------------------------------------
+
+
+def run(args: Args) -> dict[str, Any]:
+    import torch
+    from tqdm.auto import tqdm
+
+    torch.set_num_threads(1)
+    t0 = time.perf_counter()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    tmp = None
+    ckpt_root = Path(args.checkpoints)
+    train_walls: dict[str, float] = {}
+    if args.quick:
+        tmp = tempfile.TemporaryDirectory(prefix="posc_quick_")
+        ckpt_root = Path(tmp.name)
+    try:
+        if args.quick or args.retrain:
+            train_walls = train_all(ckpt_root, args.train_seeds, args.quick, args.progress_bar)
+        t_eval = time.perf_counter()
+        entries, notes = all_entries(ckpt_root, args.train_seeds)
+        n_runs = sum(args.episodes * (len(e.build) if e.kind == "rl" else 1) for e in entries)
+        with tqdm(total=n_runs, desc="episodes", disable=not args.progress_bar) as bar:
+            scores = evaluate(entries, args.episodes, args.eval_seed, bar)
+        rows = aggregate(entries, scores, args.bootstrap, args.ci_seed)
+        gamma = bench_env("none").scenario.gamma
+        if args.plots:
+            plot_learning_curves(ckpt_root, args.train_seeds, rows, out / "learning_curves.png")
+            plot_trajectories(entries, args.eval_seed, out / "trajectories.png")
+        checkpoints = {}
+        for algo in RL_ALGOS:
+            for s in range(args.train_seeds):
+                cfg = json.loads((ckpt_root / f"{algo}_s{s}" / "config.json").read_text())
+                checkpoints[f"{algo}_s{s}"] = {
+                    k: cfg.get(k)
+                    for k in ("command", "git", "total_timesteps", "wall_time_s", "fps")
+                }
+    finally:
+        if tmp is not None:
+            tmp.cleanup()
+    wall = time.perf_counter() - t0
+    tables = markdown_tables(rows, gamma)
+    write_csv(rows, out / "benchmark.csv")
+    md = [
+        "# posc_env benchmark",
+        "",
+        f"Env: `{json.dumps(common.BENCH_ENV)}`; {args.episodes} episodes per policy (seeds "
+        f"{args.eval_seed} ... {args.eval_seed + args.episodes - 1}), each run with d = 0 and "
+        f"d = |sin(0.01 t)|; RL rows pool {args.train_seeds} training seeds. "
+        "Mean [95% bootstrap CI].",
+        "",
+        tables,
+        "#### RL: mean ∫‖e‖² dt per training seed",
+        "",
+        per_seed_table(rows),
+    ]
+    md += [f"Note: {n}" for n in notes]
+    (out / "benchmark.md").write_text("\n".join(md) + "\n")
+    result = {
+        "args": asdict(args),
+        "env": common.BENCH_ENV,
+        "gamma": gamma,
+        "rows": rows,
+        "episodes": {k: {str(g): v for g, v in s.items()} for k, s in scores.items()},
+        "checkpoints": checkpoints,
+        "notes": notes,
+        "timing": {
+            "total_s": round(wall, 2),
+            "evaluation_s": round(time.perf_counter() - t_eval, 2),
+            "training_s": train_walls,
+        },
+    }
+    (out / "benchmark.json").write_text(json.dumps(result, indent=1) + "\n")
+    print(tables)
+    print(f"wrote {out}/benchmark.md, .csv, .json in {wall:.1f} s")
+    return result
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    argv = sys.argv[1:] if argv is None else argv
+    args = common.parse_args(Args, argv, description=__doc__.split("\n")[0])
+    if args.quick:
+        argv_set = set(argv)
+        if "--episodes" not in argv_set:
+            args.episodes = 3
+        if "--bootstrap" not in argv_set:
+            args.bootstrap = 200
+        if "--out" not in argv_set:
+            args.out = str(Path(tempfile.gettempdir()) / "posc_quick_results")
+    return run(args)
+
+
+if __name__ == "__main__":
+    main()
