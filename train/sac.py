@@ -113,12 +113,12 @@ def make_model(args: Args, venv, logger=None):
 def main(argv: list[str] | None = None) -> dict:
     argv = sys.argv[1:] if argv is None else argv
     args = common.parse_args(Args, argv, description=__doc__.split("\n")[0])
+    common.check_mode(args.mode)
     common.seed_everything(args.seed, args.threads)
     save_dir = common.default_save_dir(args, "sac")
     save_dir.mkdir(parents=True, exist_ok=True)
     if args.mode == "independent":
         return common.train_independent(args, "sac", make_model, save_dir, argv)
-    common.check_mode(args.mode)
     venv = common.make_vec_env(args)
     logger, run = common.make_logger(args, "sac", save_dir)
     model = make_model(args, venv, logger)

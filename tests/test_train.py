@@ -1,0 +1,91 @@
+"""train.ppo / train.sac on tiny budgets: train, save, load, evaluate (SB3-style smoke tests)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+import posc_env
+from posc_env import metrics
+from posc_env.errors import ValidationError
+from posc_env.sb3 import IndependentPolicy, SharedPolicy, load_checkpoint
+from train import common, ppo, sac
+
+TINY = {
+    "ppo": ["--total-timesteps", "64", "--n-steps", "4", "--batch-size", "32", "--n-epochs", "1"],
+    "sac": ["--total-timesteps", "64", "--learning-starts", "32", "--batch-size", "16"],
+}
+MODULES = {"ppo": ppo, "sac": sac}
+
+
+def train(algo, tmp_path, *extra):
+    argv = [
+        "--seed", "3", "--max-cycles", "4", "--save-dir", str(tmp_path / algo),
+        "--runs-dir", str(tmp_path / "runs"), "--progress-bar", "false", *TINY[algo], *extra,
+    ]  # fmt: skip
+    return MODULES[algo].main(argv), tmp_path / algo
+
+
+@pytest.mark.parametrize("algo", ["ppo", "sac"])
+def test_train_save_load_evaluate(algo, tmp_path):
+    cfg, folder = train(algo, tmp_path)
+    for name in ("model.zip", "vecnormalize.pkl", "config.json", "progress.csv"):
+        assert (folder / name).is_file(), name
+    saved = json.loads((folder / "config.json").read_text())
+    assert saved == cfg
+    assert saved["algo"] == algo and saved["mode"] == "shared"
+    assert saved["args"]["seed"] == 3 and saved["total_timesteps"] >= 64
+    assert saved["env"] == {**common.BENCH_ENV, "max_cycles": 4}
+    assert saved["train_disturbances"] == ["none", "abs_sin"]
+    assert saved["command"].startswith(f"python -m train.{algo} --seed 3")
+    assert "commit" in saved["git"] and saved["wall_time_s"] > 0
+    assert list((tmp_path / "runs").iterdir()), "no TensorBoard run written"
+    assert (folder / "model.zip").stat().st_size < 500_000
+
+    env = posc_env.parallel_env(**saved["env"])
+    pol = load_checkpoint(folder, env)
+    assert isinstance(pol, SharedPolicy)
+    r = posc_env.rollout(env, pol, seed=0)
+    assert r.u.shape == (4, 8) and np.all(np.abs(r.u) <= saved["action_scale"] + 1e-9)
+    assert np.isfinite(metrics.summary(r)["int_e2_total"])
+    # deterministic: the same seed gives the same episode
+    r2 = posc_env.rollout(env, load_checkpoint(folder), seed=0)
+    np.testing.assert_array_equal(r.u, r2.u)
+
+
+@pytest.mark.parametrize("algo", ["ppo", "sac"])
+def test_same_seed_same_weights(algo, tmp_path):
+    _, a = train(algo, tmp_path / "a")
+    _, b = train(algo, tmp_path / "b")
+    env = posc_env.parallel_env(**{**common.BENCH_ENV, "max_cycles": 4})
+    ra = posc_env.rollout(env, load_checkpoint(a, env), seed=1)
+    rb = posc_env.rollout(env, load_checkpoint(b, env), seed=1)
+    np.testing.assert_array_equal(ra.u, rb.u)
+
+
+def test_independent_mode(tmp_path):
+    argv = ["--mode", "independent", "--total-timesteps", "256", "--batch-size", "8"]
+    cfg, folder = train("ppo", tmp_path, *argv)
+    assert cfg["mode"] == "independent"
+    assert all((folder / a / "model.zip").is_file() for a in cfg["agents"])
+    pol = load_checkpoint(folder)
+    assert isinstance(pol, IndependentPolicy)
+    r = posc_env.rollout(posc_env.parallel_env(**cfg["env"]), pol, seed=0)
+    assert r.u.shape == (4, 8)
+
+
+def test_args_parsing_and_errors(tmp_path):
+    args = common.parse_args(ppo.Args, ["--gamma", "0.9", "--normalize", "false"])
+    assert args.gamma == 0.9 and args.normalize is False
+    docs = common.field_docs(ppo.Args)
+    assert set(docs) == set(ppo.Args.__dataclass_fields__), "every Args field is documented"
+    with pytest.raises(SystemExit):
+        common.parse_args(ppo.Args, ["--normalize", "maybe"])
+    with pytest.raises(ValidationError, match="mode must be one of"):
+        ppo.main(["--mode", "both", "--save-dir", str(tmp_path / "x"), "--progress-bar", "false"])
+    with pytest.raises(ValidationError, match="not found"):
+        load_checkpoint(tmp_path / "nothing")
