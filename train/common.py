@@ -75,7 +75,10 @@ def _bool(text: str) -> bool:
 
 
 def parse_args(cls: type, argv: list[str] | None = None, description: str | None = None) -> Any:
-    """Parse ``--field-name value`` options into the dataclass ``cls`` (a tyro stand-in)."""
+    """Parse ``--field-name value`` options into the dataclass ``cls`` (a tyro stand-in).
+
+    Booleans take ``--flag`` (true), ``--flag true`` or ``--flag false``.
+    """
     parser = argparse.ArgumentParser(
         description=description, formatter_class=argparse.ArgumentDefaultsHelpFormatter
     )
@@ -88,6 +91,7 @@ def parse_args(cls: type, argv: list[str] | None = None, description: str | None
             conv = kind
         else:
             conv = str
+        extra: dict[str, Any] = {"nargs": "?", "const": True} if kind is bool else {}
         parser.add_argument(
             "--" + f.name.replace("_", "-"),
             dest=f.name,
@@ -95,6 +99,7 @@ def parse_args(cls: type, argv: list[str] | None = None, description: str | None
             default=f.default,
             metavar=kind.__name__.upper() if isinstance(kind, type) else "VALUE",
             help=docs.get(f.name, ""),
+            **extra,
         )
     return cls(**vars(parser.parse_args(argv)))
 
@@ -134,9 +139,7 @@ def make_vec_env(args: Any) -> Any:
     venv = SharedPolicyVecEnv(envs, action_scale=args.action_scale)
     venv.seed(args.seed)
     if args.normalize:
-        venv = VecNormalize(
-            venv, norm_obs=True, norm_reward=True, clip_obs=10.0, gamma=args.gamma
-        )
+        venv = VecNormalize(venv, norm_obs=True, norm_reward=True, clip_obs=10.0, gamma=args.gamma)
     return venv
 
 
