@@ -235,6 +235,7 @@ class ClosedLoop:
         z = z0
         nfev = 0
         E = self._E
+        mats = self._M
         scale = max(1.0, float(np.abs(z0).max()))
         # Samples come from the solver's dense output, whose error is not controlled; steps no
         # longer than the sample spacing keep it at the level of the step error.
@@ -242,7 +243,7 @@ class ClosedLoop:
         for a, b in itertools.pairwise(edges_sorted):
             if b - a <= TIME_TOL:
                 continue
-            M = self._M[schedule.graph_at(a + 0.5 * (b - a))]
+            M = mats[schedule.graph_at(a + 0.5 * (b - a))]
             inside = (times > a + TIME_TOL) & (times <= b + TIME_TOL)
             t_eval = times[inside]
             if dist.is_zero:
@@ -286,7 +287,7 @@ class ClosedLoop:
         X = Z[:, sx]
         Y = (X @ self._C.T).reshape(len(times), N, l)
         A0, C0 = sc.pattern.A0, sc.pattern.C0
-        x0t = np.array([expm(A0 * tk) @ x00 for tk in times])
+        x0t = _pattern_samples(A0, x00, times)
         y0 = x0t @ C0.T
         u = Z[:-1] @ self._Ku.T
         d = np.array([dist(tk) for tk in times])
@@ -309,6 +310,21 @@ class ClosedLoop:
         )
         xi = Z[:, sxi] if self.feedback == "output" else None
         return Trajectory(rollout, xi, Z[:, sw].reshape(len(times), N, -1), 0)
+
+
+def _pattern_samples(A0: Array, x00: Array, times: Array) -> Array:
+    """``e^{A0 t_k} x00`` by stepping with ``e^{A0 (t_{k+1} - t_k)}``, one exponential per
+    distinct spacing (a uniform grid needs one)."""
+    out = np.empty((times.size, x00.size))
+    out[0] = x00
+    cache: dict[float, Array] = {}
+    for k, h in enumerate(np.diff(times)):
+        key = round(float(h), 12)
+        E = cache.get(key)
+        if E is None:
+            E = cache[key] = expm(A0 * h)
+        out[k + 1] = E @ out[k]
+    return out
 
 
 def simulate(
