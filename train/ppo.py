@@ -42,7 +42,7 @@ class Args:
     """'none', 'abs_sin' (d = |sin(0.01 t)|) or 'mixed' (copies alternate the two)"""
     mode: str = "shared"
     """'shared' (one network for all agents) or 'independent' (one learner per agent)"""
-    total_timesteps: int = 1_000_000
+    total_timesteps: int = 2_000_000
     """agent-steps to train for (each env step of a copy counts 8, one per agent)"""
     n_envs: int = 2
     """env copies run side by side (slots = 8 * n_envs)"""
@@ -58,8 +58,8 @@ class Args:
     """minibatch size"""
     n_epochs: int = 10
     """epochs over each rollout"""
-    gamma: float = 0.99
-    """discount factor (horizon ~100 steps = 50 s)"""
+    gamma: float = 0.95
+    """discount factor (horizon ~20 steps = 10 s, the time scale of the tracking transient)"""
     gae_lambda: float = 0.95
     """GAE lambda"""
     clip_range: float = 0.2
@@ -70,8 +70,8 @@ class Args:
     """value-loss weight"""
     max_grad_norm: float = 0.5
     """gradient-norm clip"""
-    log_std_init: float = -1.0
-    """initial log std of the Gaussian policy (std 0.37 of the action range)"""
+    log_std_init: float = -2.0
+    """initial log std of the Gaussian policy (std 0.14 of the action range, i.e. ~2.7 input)"""
     net_width: int = 64
     """units per hidden layer (two layers, separate policy and value networks)"""
     threads: int = 1
