@@ -1,0 +1,78 @@
+"""baselines.compare --quick: the whole pipeline on a tiny budget, and its determinism."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+from baselines import compare
+from posc_env.errors import ValidationError
+
+
+@pytest.fixture(scope="module")
+def quick_runs(tmp_path_factory):
+    a = tmp_path_factory.mktemp("a")
+    b = tmp_path_factory.mktemp("b")
+    base = ["--quick", "--progress-bar", "false", "--episodes", "2"]
+    ra = compare.main([*base, "--out", str(a)])
+    rb = compare.main([*base, "--out", str(b), "--plots", "false"])
+    return a, b, ra, rb
+
+
+def test_quick_writes_everything(quick_runs):
+    a, _, ra, _ = quick_runs
+    for name in ("benchmark.md", "benchmark.csv", "benchmark.json", "learning_curves.png",
+                 "trajectories.png"):  # fmt: skip
+        assert (a / name).is_file(), name
+    saved = json.loads((a / "benchmark.json").read_text())
+    keys = {r["policy"] for r in saved["rows"]}
+    assert {"zero", "consensus", "ppo", "sac"} <= keys
+    assert all(r["n_episodes"] == 2 * r["n_seeds"] for r in saved["rows"])
+    assert {r["n_seeds"] for r in saved["rows"] if r["policy"] in ("ppo", "sac")} == {3}
+    assert all(r["ise_lo"] <= r["ise"] <= r["ise_hi"] for r in saved["rows"])
+    md = (a / "benchmark.md").read_text()
+    assert "d = |sin(0.01 t)|" in md and "L2 gain" in md
+    assert ra["timing"]["total_s"] < 120
+
+
+def test_quick_is_deterministic(quick_runs):
+    a, b, ra, rb = quick_runs
+    assert (a / "benchmark.csv").read_text() == (b / "benchmark.csv").read_text()
+    assert ra["rows"] == rb["rows"]
+    assert ra["episodes"] == rb["episodes"]
+
+
+def test_reference_rows_keep_their_guarantees(quick_runs):
+    _, _, ra, _ = quick_runs
+    ref = [r for r in ra["rows"] if r["policy"].startswith("reference")]
+    if not ref:
+        pytest.skip("reference controller unavailable")
+    gamma = ra["gamma"]
+    for r in ref:
+        assert r["viol_pct"] == 0.0 and r["min_x"] >= 0.0, r["label"]
+        if r["disturbance"] == "abs_sin":
+            assert r["l2_gain_max"] <= gamma, r["label"]
+    heur = [r for r in ra["rows"] if r["policy"] in ("zero", "consensus")]
+    for d in ("none", "abs_sin"):
+        best_ref = min(r["ise"] for r in ref if r["disturbance"] == d)
+        assert all(best_ref < h["ise"] for h in heur if h["disturbance"] == d)
+
+
+def test_bootstrap_ci_is_seeded_and_brackets_mean():
+    v = [np.arange(10.0)]
+    m1 = compare.bootstrap_ci(v, 500, np.random.default_rng(0))
+    m2 = compare.bootstrap_ci(v, 500, np.random.default_rng(0))
+    assert m1 == m2 and m1[1] <= m1[0] <= m1[2] and m1[0] == 4.5
+    two = compare.bootstrap_ci([np.zeros(5), np.ones(5)], 500, np.random.default_rng(0))
+    assert two[0] == 0.5 and two[1] < 0.5 < two[2]
+    assert compare.bootstrap_ci([np.array([2.0])], 10, np.random.default_rng(0)) == (2.0, 2.0, 2.0)
+
+
+def test_missing_checkpoints_say_how_to_make_them(tmp_path):
+    with pytest.raises(ValidationError, match=r"python -m train.ppo --seed 0"):
+        compare.main(["--checkpoints", str(tmp_path), "--out", str(tmp_path / "o"),
+                      "--progress-bar", "false"])  # fmt: skip
