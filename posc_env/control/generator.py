@@ -6,19 +6,29 @@ With that ``mu`` every generator state ``w_i`` stays nonnegative and the disagre
 
 from __future__ import annotations
 
+import weakref
 from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-import scipy.linalg
+import scipy.sparse
+import scipy.sparse.linalg
 
 from ..errors import DesignError
 from ..topology import Graph
 from ..validation import Array
 
+#: Graphs up to this size get a dense eigenvalue solve.
+DENSE_MAX = 300
+_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
 
 def algebraic_connectivity(graph: Graph | Any) -> float:
     """``lambda_2`` of a graph's Laplacian (only that eigenvalue is computed).
+
+    Dense ``eigvalsh`` up to ``DENSE_MAX`` nodes; above, sparse shift-invert Lanczos (``eigsh``
+    about ``sigma = -1``, where ``L + I`` is positive definite), so N = 1000 takes milliseconds.
+    Results for :class:`Graph` objects are cached (graphs are immutable).
 
     Parameters
     ----------
@@ -29,10 +39,24 @@ def algebraic_connectivity(graph: Graph | Any) -> float:
     -------
     float
     """
-    L = np.asarray(graph.laplacian if isinstance(graph, Graph) else graph, dtype=float)
-    if L.shape[0] < 2:
+    if isinstance(graph, Graph):
+        hit = _CACHE.get(graph)
+        if hit is None:
+            hit = _CACHE[graph] = _lambda2(np.asarray(graph.laplacian, dtype=float))
+        return hit
+    return _lambda2(np.asarray(graph, dtype=float))
+
+
+def _lambda2(L: Array) -> float:
+    N = L.shape[0]
+    if N < 2:
         return 0.0
-    return float(scipy.linalg.eigh(L, eigvals_only=True, subset_by_index=[1, 1])[0])
+    if N <= DENSE_MAX:
+        return float(np.linalg.eigvalsh(L)[1])
+    vals = scipy.sparse.linalg.eigsh(
+        scipy.sparse.csc_matrix(L), k=2, sigma=-1.0, which="LM", return_eigenvectors=False
+    )
+    return float(np.sort(vals)[1])
 
 
 def lemma1_bound(A0: Any, graphs: Sequence[Graph | Any] | None = None, *, lambdas: Any = None):
