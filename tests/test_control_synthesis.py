@@ -108,7 +108,6 @@ def test_output_loop_gain_at_least_state_loop_gain(designs, source):
         g_out = out.agents[n].certificate.l2_gain
         g_state = st.agents[n].certificate.l2_gain
         assert g_out >= g_state
-        assert out.agents[n].certificate.margins["l2_state_part"] <= g_out
 
 
 @pytest.mark.parametrize(
@@ -230,3 +229,20 @@ def test_design_without_gamma(sc):
     d = design(sc, feedback="state", gamma=float("inf"))
     assert d.gamma is None and d.info["theorem"] == "Corollary 1"
     np.testing.assert_allclose(d.agents["agent_5"].certificate.l2_gain, 2.0)
+    d = design(sc, feedback="output", gamma=float("inf"))
+    assert d.gamma is None and d.info["theorem"] == "Theorem 2 (no gamma)"
+    assert all(g.certificate.gamma is None and g.K3 is not None for g in d.agents.values())
+
+
+def test_observer_path_is_reported(designs):
+    c = designs[("designed", "output")].agents["agent_1"].certificate
+    assert c.notes == (
+        "the observer-error path raises the loop's L2 gain from 0.6667 (state feedback) to 1.222",
+    )
+
+
+def test_bad_arguments(sc):
+    with pytest.raises(ValueError, match=r"feedback must be one of 'output', 'state'"):
+        design(sc, feedback="observer")
+    with pytest.raises(DesignError, match=r"scenario 'custom' carries no published gains"):
+        paper_design(sc.replace(published=None, name="custom", graphs=[g.edges for g in sc.graphs]))

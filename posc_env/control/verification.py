@@ -217,7 +217,6 @@ def verify_gains(
         gain = zero_frequency_gain(*tracking_loop(agent, K1, K3))
         if output:
             g_state = zero_frequency_gain(*tracking_loop(agent, K1))
-            margins["l2_state_part"] = g_state
             if gain > g_state * (1 + 1e-9):
                 notes.append(
                     f"the observer-error path raises the loop's L2 gain from {g_state:.4g} "
