@@ -2,6 +2,7 @@
 
 - :func:`paper` -- the simulation example of *Robust Positive Consensus for Heterogeneous
   Multi-agent Systems* (Li, Tang, Li), exactly as printed (see ``shared/paper/NOTES.md``).
+- :func:`random` -- random heterogeneous scenarios, feasible by construction, up to N = 1000s.
 - :func:`from_dict` / :func:`to_dict` -- any scenario as plain data::
 
     {
@@ -131,6 +132,19 @@ def published_for(scenario: Scenario, key: str) -> dict[str, np.ndarray]:
         for i in members:
             out[f"agent_{i}"] = np.array(pub[key][t], dtype=float)
     return out
+
+
+def random(n_agents: int, seed: int | None = None, **kwargs: Any) -> Scenario:
+    """A random heterogeneous scenario for which the paper's design is feasible.
+
+    Thin alias of :func:`posc_env.random_scenario.random_scenario` (see it for every keyword:
+    orders, input sizes, ``l``, ``q``, number of types and graphs, ...). Agents of several
+    orders and input sizes, Assumptions 1--3 hold by construction, a switching set of random
+    connected graphs (spanning tree plus extra edges) and ``mu`` meeting Lemma 1.
+    """
+    from .random_scenario import random_scenario
+
+    return random_scenario(n_agents, seed, **kwargs)
 
 
 # --- plain data -------------------------------------------------------------------------------

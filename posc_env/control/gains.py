@@ -26,7 +26,7 @@ class Certificate:
     P : (n, n) ndarray or None
         Diagonal ``P_i > 0`` of Theorem 2 (output feedback only).
     margins : dict of str to float
-        Named slacks of every verified condition, each > 0 when it holds (e.g. the largest
+        Named slacks of every verified condition, each >= 0 when it holds (e.g. the largest
         eigenvalue of an LMI's left side, negated; the smallest off-diagonal entry of a Metzler
         matrix; the Hurwitz decay rate).
     l2_gain : float or None

@@ -35,8 +35,14 @@ from __future__ import annotations
 import warnings
 from typing import Any
 
-import cvxpy as cp
 import numpy as np
+
+try:
+    import cvxpy as cp
+except ImportError as exc:  # pragma: no cover - depends on the install
+    raise ImportError(
+        "the controller design needs cvxpy and Clarabel: pip install 'posc_env[control]'"
+    ) from exc
 
 from ..errors import DesignError
 from ..systems import Agent, Pattern
