@@ -42,7 +42,7 @@ import numpy as np
 
 from .env import PositiveConsensusEnv
 from .errors import ValidationError
-from .validation import Array
+from .validation import Array, check_positive_scalar
 
 try:  # the adapters need stable-baselines3; the rest of posc_env does not
     from stable_baselines3.common.vec_env.base_vec_env import VecEnv
@@ -194,6 +194,9 @@ class SharedPolicyVecEnv(VecEnv):
         The copies (they must share the scenario layout: same agents and spaces).
     action_scale : float, optional
         Input magnitude that the action 1.0 stands for; default the env's ``action_bound``.
+    reward_scale : float
+        The learner gets ``reward_scale * r``; ``infos[k]["episode"]["r"]`` stays in the env's
+        units, so logged returns compare across scales.
 
     Notes
     -----
@@ -207,6 +210,7 @@ class SharedPolicyVecEnv(VecEnv):
         self,
         envs: PositiveConsensusEnv | Sequence[PositiveConsensusEnv],
         action_scale: float | None = None,
+        reward_scale: float = 1.0,
     ) -> None:
         if isinstance(envs, PositiveConsensusEnv):
             envs = [envs]
@@ -220,6 +224,7 @@ class SharedPolicyVecEnv(VecEnv):
                     f"SharedPolicyVecEnv envs[{k}]: agents or spaces differ from envs[0]"
                 )
         self.action_scale = check_action_scale(action_scale, self.envs[0])
+        self.reward_scale = check_positive_scalar(reward_scale, "reward_scale")
         self.n_agents = len(self.layout.agents)
         self.n_copies = len(self.envs)
         super().__init__(
@@ -304,6 +309,8 @@ class SharedPolicyVecEnv(VecEnv):
             self._ret[k : k + N] = 0.0
             self._len[c] = 0
         self._actions = None
+        if self.reward_scale != 1.0:
+            rews *= self.reward_scale
         return self._obs.copy(), rews, dones, infos
 
     def close(self) -> None:

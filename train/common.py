@@ -136,10 +136,12 @@ def make_vec_env(args: Any) -> Any:
         posc_env.parallel_env(disturbance=d, **env_kwargs(args))
         for d in disturbances(args.disturbance, args.n_envs)
     ]
-    venv = SharedPolicyVecEnv(envs, action_scale=args.action_scale)
+    venv = SharedPolicyVecEnv(envs, action_scale=args.action_scale, reward_scale=args.reward_scale)
     venv.seed(args.seed)
     if args.normalize:
-        venv = VecNormalize(venv, norm_obs=True, norm_reward=True, clip_obs=10.0, gamma=args.gamma)
+        venv = VecNormalize(
+            venv, norm_obs=True, norm_reward=args.norm_reward, clip_obs=10.0, gamma=args.gamma
+        )
     return venv
 
 
@@ -281,7 +283,7 @@ def train_independent(
         venv = DummyVecEnv([(lambda v=v: Monitor(v)) for v in views[a]])
         venv.seed(args.seed + 1000 * i)
         if args.normalize:
-            venv = VecNormalize(venv, clip_obs=10.0, gamma=args.gamma)
+            venv = VecNormalize(venv, norm_reward=args.norm_reward, clip_obs=10.0, gamma=args.gamma)
         venvs[a] = venv
         sub = save_dir / a
         sub.mkdir(parents=True, exist_ok=True)

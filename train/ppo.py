@@ -49,7 +49,11 @@ class Args:
     action_scale: float = common.ACTION_SCALE
     """input magnitude that the action 1.0 stands for (u_i = action_scale * a_i)"""
     normalize: bool = True
-    """VecNormalize the observations and rewards (statistics saved with the checkpoint)"""
+    """VecNormalize the observations (statistics saved with the checkpoint)"""
+    norm_reward: bool = True
+    """also VecNormalize the rewards (scale by a running std of the discounted return)"""
+    reward_scale: float = 1.0
+    """multiply the env's rewards by this before the learner sees them"""
     learning_rate: float = 3e-4
     """Adam learning rate"""
     n_steps: int = 128

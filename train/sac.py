@@ -51,7 +51,11 @@ class Args:
     action_scale: float = common.ACTION_SCALE
     """input magnitude that the action 1.0 stands for (u_i = action_scale * tanh-squashed a_i)"""
     normalize: bool = True
-    """VecNormalize the observations and rewards (statistics saved with the checkpoint)"""
+    """VecNormalize the observations (statistics saved with the checkpoint)"""
+    norm_reward: bool = True
+    """also VecNormalize the rewards (scale by a running std of the discounted return)"""
+    reward_scale: float = 1.0
+    """multiply the env's rewards by this before the learner sees them"""
     learning_rate: float = 1e-3
     """Adam learning rate (actor, critics and entropy coefficient)"""
     buffer_size: int = 200_000
