@@ -8,13 +8,17 @@ import time
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 
 import posc_env
+from posc_env.closed_loop import ClosedLoop
 from posc_env.control import design, paper_design
 from posc_env.control.policy import ReferencePolicy, observer_matrices
 from posc_env.errors import ValidationError
-from posc_env.metrics import positivity
+from posc_env.metrics import disagreement, positivity
+from posc_env.random_scenario import random_scenario
 from posc_env.rollout import rollout
 from posc_env.scenarios import paper
 
@@ -250,3 +254,32 @@ def test_named_gain_sources(source, feedback):
     assert (pol.design.source, pol.design.feedback, pol.feedback) == (source, feedback, feedback)
     assert ReferencePolicy(env).design.source == "designed"  # the default
     assert ReferencePolicy(env).feedback == "output"
+
+
+# --- random scenarios ----------------------------------------------------------------------------
+
+
+@settings(max_examples=8, deadline=20_000, derandomize=True)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    n_agents=st.integers(2, 6),
+    feedback=st.sampled_from(["output", "state"]),
+)
+def test_property_random_scenarios(seed, n_agents, feedback):
+    """Designed gains on random heterogeneous scenarios (m_i in {2, 3}, l = 2): positive with
+    and without the disturbance, and consensus on the pattern when d = 0 (the env at dt = 0.1
+    leaves a sampling floor of order 1e-4 |y0|; the continuous loop converges to 1e-6)."""
+    sc = random_scenario(n_agents, seed=seed, inputs=(2, 3), l=2)
+    assert sc.pattern.l == 2 and all(a.m > 1 for a in sc.agents)
+    d = design(sc, feedback=feedback)
+    for dist in ("none", "abs_sin"):
+        env = posc_env.parallel_env(scenario=sc, dt=0.1, max_cycles=1000, disturbance=dist)
+        r = rollout(env, ReferencePolicy(env, d), seed=seed)
+        assert r.x.min() >= -1e-9 * np.abs(r.x).max(), dist
+        if dist == "none":
+            y0 = np.abs(r.y0[-1]).max()
+            assert np.abs(r.e[-1]).max() < 5e-3 * y0
+            assert disagreement(r)[-1] < 5e-3 * y0
+            ct = ClosedLoop(sc, d).run(r.t, x0=r.x[0]).rollout
+            assert ct.x.min() >= 0.0
+            assert np.abs(ct.e[-1]).max() < 1e-6 * y0
