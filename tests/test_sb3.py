@@ -94,6 +94,23 @@ def test_vecenv_truncation_autoreset_and_episode_stats():
     assert all(r["t"] == 0.0 for r in venv.reset_infos)
 
 
+def test_reward_scale_leaves_logged_returns_in_env_units():
+    plain = SharedPolicyVecEnv(make(max_cycles=2), action_scale=5.0)
+    scaled = SharedPolicyVecEnv(make(max_cycles=2), action_scale=5.0, reward_scale=0.01)
+    for v in (plain, scaled):
+        v.seed(0)
+        v.reset()
+    zeros = np.zeros((8, 1), dtype=np.float32)
+    _, r1, _, _ = plain.step(zeros)
+    _, r2, _, _ = scaled.step(zeros)
+    np.testing.assert_allclose(r2, 0.01 * r1, rtol=1e-6)
+    _, _, _, i1 = plain.step(zeros)
+    _, _, _, i2 = scaled.step(zeros)
+    assert [i["episode"]["r"] for i in i1] == [i["episode"]["r"] for i in i2]
+    with pytest.raises(ValidationError, match="reward_scale must be finite and > 0"):
+        SharedPolicyVecEnv(make(), reward_scale=0.0)
+
+
 def test_vecenv_termination_is_not_truncation():
     env = make(max_cycles=50, positivity="terminate")
     venv = SharedPolicyVecEnv(env, action_scale=100.0)

@@ -38,8 +38,9 @@ BENCH_ENV: dict[str, Any] = {
 }
 
 #: Input magnitude that the policy's action 1.0 stands for. The reference controller's largest
-#: input on the benchmark config is about 19 (see docs/benchmark.md); 20 covers it, whereas the
-#: env's own bound (1e3) would make almost every action of an untrained policy a huge kick.
+#: input on the benchmark config is 16.4 (output feedback; 14.1 with state feedback); 20 covers
+#: it, whereas the env's own bound (1e3) would make almost every action of an untrained policy a
+#: kick of hundreds.
 ACTION_SCALE = 20.0
 
 REPO = Path(__file__).resolve().parent.parent
