@@ -1,0 +1,779 @@
+"""Many copies of the env stepped together in batched numpy.
+
+:func:`vector_env` builds ``num_envs`` copies of :func:`posc_env.parallel_env` (same keyword
+arguments, same dynamics, rewards, observations and random draws) and steps them as one set of
+arrays. Each copy owns its own ``np.random.Generator``, seeded and drawn exactly as the
+ParallelEnv's (initial states, then the switching schedule), so one copy reproduces a
+ParallelEnv and ``k`` copies reproduce ``k`` independent ParallelEnvs (to round-off: the
+batched products sum in another order than the ParallelEnv's matrix-vector products).
+
+Arrays (E = ``num_envs``, N agents, ``obs_dim`` = the largest observation, ``act_dim`` = the
+largest input size m_i):
+
+=====================  =============================  ================================
+quantity               shape                          notes
+=====================  =============================  ================================
+observations           (E, N, obs_dim) float32        agent i's ParallelEnv observation
+                                                      in ``[:, i, :size_i]``, zeros after
+                                                      (``observation_mask``)
+actions                (E, N, act_dim)                agent i reads ``[:, i, :m_i]``
+                                                      (``action_mask``); the rest is ignored
+rewards                (E, N) float64
+terminations,          (E, N) bool                    all agents of a copy at once
+truncations
+infos["x"]             (E, sum n_i)                   stacked true states
+infos["y"], ["e"]      (E, N, l)
+infos["y0"]            (E, l)
+infos["d"]             (E, q)
+infos["t"]             (E,)
+infos["graph"]         (E,) int                       active graph of each copy
+infos["positivity_     (E, N)
+violation"]
+infos["action_         (E, N) bool
+clipped"]
+=====================  =============================  ================================
+
+Copies run on the last axis internally (a state is a ``(sum n_i, E)`` array and a step is a few
+matrix products for all copies at once), so the returned arrays are views whose copies axis is
+the fastest in memory; they are fresh every step and never modified afterwards. Use
+``np.ascontiguousarray`` where C order matters.
+
+Automatic reset (gymnasium's "same-step" mode): when a copy's episode ends (truncation after
+``max_cycles`` steps, or termination with ``positivity="terminate"``), ``step`` returns that
+step's rewards, terminations and truncations, but the copy is already reset: its entries of
+the returned observations and infos are the new episode's first ones. The finished episode's
+last observation and infos are in ``infos["final_obs"]`` (E, N, obs_dim) and
+``infos["final_info"]`` (a dict of the batched arrays above), with the boolean masks
+``infos["_final_obs"]`` / ``infos["_final_info"]`` (E,) of the copies they apply to; both keys
+appear only on steps where some copy finished. The new episode continues the copy's own random
+stream, as ``parallel_env.reset()`` without a seed does.
+
+Also here: :class:`BatchedReferencePolicy` (the paper's controller on these arrays) and
+:func:`sb3_vec_env`, a stable-baselines3 ``VecEnv`` over all ``E * N`` agents for
+parameter-shared training (the observation convention of :mod:`posc_env.sb3`).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium
+import numpy as np
+import scipy.sparse as sp
+
+from .discretisation import consensus_exponential
+from .env import PositiveConsensusEnv
+from .errors import ValidationError
+from .topology import TIME_TOL, ExplicitSwitching, PeriodicSwitching
+from .validation import Array, as_vector, check_nonnegative
+
+__all__ = ["VectorPositiveConsensusEnv", "vector_env"]
+
+#: Generators with n0 * N up to this are stepped with one dense kron(e^{A0 h}, e^{-mu L h}).
+KRON_UP_TO = 256
+#: Above this many agents, generator pieces of unusual length (a switch inside a step) are
+#: applied through a cached eigendecomposition of the Laplacian instead of a fresh expm.
+EIG_ABOVE = 64
+
+
+def vector_env(num_envs: int, **kwargs: Any) -> VectorPositiveConsensusEnv:
+    """``num_envs`` copies of ``posc_env.parallel_env(**kwargs)``, stepped together.
+
+    See :class:`VectorPositiveConsensusEnv` and the module docstring.
+    """
+    return VectorPositiveConsensusEnv(num_envs, **kwargs)
+
+
+def _check_count(value: Any, name: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise ValidationError(f"{name} must be a positive integer; found {value!r}")
+    return int(value)
+
+
+class VectorPositiveConsensusEnv:
+    """``num_envs`` copies of :class:`~posc_env.env.PositiveConsensusEnv` as batched arrays.
+
+    Parameters
+    ----------
+    num_envs : int
+        Number of copies E.
+    **kwargs
+        Every keyword of :func:`posc_env.parallel_env` except ``render_mode`` (render one copy
+        with a ParallelEnv instead).
+
+    Attributes
+    ----------
+    env : PositiveConsensusEnv
+        A ParallelEnv built with the same arguments: the spaces, ``observation_layout`` and
+        ``engine`` of every copy.
+    observation_mask : (N, obs_dim) bool ndarray
+        True at the real entries of each agent's padded observation.
+    action_mask : (N, act_dim) bool ndarray
+        True at the entries each agent reads.
+    single_observation_space, single_action_space : Box
+        One copy's arrays: (N, obs_dim) and (N, act_dim).
+    observation_space, action_space : Box
+        All copies: (E, N, obs_dim) and (E, N, act_dim).
+    """
+
+    metadata = {"name": "posc_v0", "autoreset_mode": "same-step"}
+
+    def __init__(self, num_envs: int, **kwargs: Any) -> None:
+        self.num_envs = E = _check_count(num_envs, "num_envs")
+        if kwargs.get("render_mode") is not None:
+            raise ValidationError(
+                "vector_env does not render; render one copy with posc_env.parallel_env"
+            )
+        self.env = env = PositiveConsensusEnv(**kwargs)
+        self.scenario = sc = env.scenario
+        self.engine = eng = env.engine
+        self.possible_agents = list(env.possible_agents)
+        self.dt = env.dt
+        self.max_cycles = env.max_cycles
+        self.observation = env.observation
+        self.reference = env.reference
+        self.positivity = env.positivity
+        self.positivity_weight = env.positivity_weight
+        self.positivity_tol = env.positivity_tol
+        self.action_bound = env.action_bound
+        self.disturbance = env.disturbance
+        self.N = N = sc.n_agents
+        self.n0, self.l, self.q = sc.pattern.n0, sc.pattern.l, sc.agents[0].q
+        self.S, self.M = int(eng.n.sum()), int(eng.m.sum())
+        self._gen = env.reference == "generator"
+        self._shared_schedule = isinstance(sc.switching, (PeriodicSwitching, ExplicitSwitching))
+
+        self._build_observation_map()
+        m = eng.m
+        self.act_dim = int(m.max())
+        self.action_mask = np.arange(self.act_dim)[None, :] < m[:, None]
+        self._u_pad = not bool(self.action_mask.all())
+        # Row of the stacked input u for each real action entry (padded layout, flattened).
+        self._u_cols = np.flatnonzero(self.action_mask.ravel())
+        self._u_agent = np.repeat(np.arange(N), m)
+        b = self.action_bound
+        self.single_observation_space = gymnasium.spaces.Box(
+            -np.inf, np.inf, (N, self.obs_dim), dtype=np.float32
+        )
+        self.single_action_space = gymnasium.spaces.Box(-b, b, (N, self.act_dim), np.float32)
+        self.observation_space = gymnasium.spaces.Box(
+            -np.inf, np.inf, (E, N, self.obs_dim), dtype=np.float32
+        )
+        self.action_space = gymnasium.spaces.Box(-b, b, (E, N, self.act_dim), np.float32)
+
+        # Cached matrices of the common step length.
+        h = self.dt
+        self._mats = eng.agent_matrices(h)
+        self._P = eng.pattern_matrix(h)
+        Ad, Bd = self._mats[0], self._mats[1]
+        self._BA = sp.hstack([Bd, Ad], format="csr") if eng.sparse else np.hstack([Bd, Ad])
+        self._C0 = sc.pattern.C0
+        self._G = [eng.generator_matrix(g, h) for g in range(len(sc.graphs))]
+        small = self.n0 * N <= KRON_UP_TO
+        self._K = [np.kron(self._P, G) if small else None for G in self._G]
+        self._Lneg = [-lap for lap in eng.laplacians]
+        if not eng.sparse:  # [C; -(L (x) I_l) C]: outputs and neighbour terms together
+            Ck = eng.C
+            self._CL = [np.vstack([Ck, (np.kron(Ln, np.eye(self.l)) @ Ck)]) for Ln in self._Lneg]
+        self._deg = np.stack([g.degrees for g in sc.graphs], axis=1)  # (N, n_graphs)
+        self._eig: dict[int, tuple[Array, Array]] = {}
+        # Per agent, its state rows padded to the largest order by repeating the last one
+        # (the most negative component is then a plain min over the first axis).
+        nmax = int(eng.n.max())
+        last = eng.x_start[1:] - 1
+        self._viol_rows = np.minimum(eng.x_start[:-1][None, :] + np.arange(nmax)[:, None], last)
+        self._viol_shape = (nmax, N, E)
+        self._zero_ne = np.zeros((N, E))
+        self._zero_ne.setflags(write=False)
+        self._zero_eq = np.zeros((E, self.q))
+        self._zero_eq.setflags(write=False)
+        self._false_en = np.zeros((E, N), dtype=bool)
+        self._false_en.setflags(write=False)
+        self._noclip = np.zeros((N, E), dtype=bool)
+        self._noclip.setflags(write=False)
+        self._np_randoms: list[np.random.Generator | None] = [None] * E
+        self._np_random_seeds: list[Any] = [None] * E
+        self._ready = False
+        self._t0 = time.perf_counter()
+
+    # --- layout --------------------------------------------------------------------------------
+
+    def _build_observation_map(self) -> None:
+        """Rows of the state/feature array ``Z`` and where each observation entry reads from.
+
+        ``Z`` (rows, E) holds, for every copy, the stacked state ``x``, the input ``u`` that
+        drives the next step, the generator ``W`` (rows ``(j, i)``: component j of agent i),
+        and what the observations need: ``y``, ``C0 w_i``, the neighbourhood terms, the degrees
+        and a zero and a one row. Every observation entry is one row of ``Z``.
+        """
+        env, eng = self.env, self.engine
+        N, n0, l, S, M = self.N, self.n0, self.l, self.S, self.M
+        blocks: dict[str, tuple[int, int]] = {}
+        r = 0
+        sizes = [("u", M), ("x", S)]  # adjacent: one product [Ad, Bd] @ [u; x]
+        if self._gen:
+            sizes += [("w", n0 * N), ("c0w", l * N)]
+        sizes += [("y", N * l), ("nb", N * l), ("deg", N), ("zero", 1), ("one", 1)]
+        for key, size in sizes:
+            blocks[key] = (r, size)
+            r += size
+        self._blocks = blocks
+        self._sl = {k: slice(a, a + b) for k, (a, b) in blocks.items()}
+        self._n_rows = r
+        zero = blocks["zero"][0]
+        self._zero_row, self._one_row = zero, blocks["one"][0]
+        sizes_obs = [env.observation_space(a).shape[0] for a in self.possible_agents]
+        self.obs_dim = D = int(max(sizes_obs))
+        gidx = np.full((N, D), zero, dtype=np.intp)
+        rows_of: list[dict[str, Array]] = []
+        for i, a in enumerate(self.possible_agents):
+            lay = env.observation_layout(a)
+            rows: dict[str, Array] = {
+                "x": blocks["x"][0] + np.arange(eng.x_start[i], eng.x_start[i + 1]),
+                "y": blocks["y"][0] + i * l + np.arange(l),
+                "neighbours": blocks["nb"][0] + i * l + np.arange(l),
+                "degree": np.array([blocks["deg"][0] + i]),
+            }
+            if self._gen:
+                rows["w"] = blocks["w"][0] + np.arange(n0) * N + i
+                rows["c0w"] = blocks["c0w"][0] + np.arange(l) * N + i
+            for key, sl in lay.items():
+                gidx[i, sl] = rows[key]
+            rows_of.append(rows)
+        self._rows_of = rows_of
+        self._gidx = gidx.ravel() - M  # into Z[M:], the rows after u
+        self.observation_mask = np.arange(D)[None, :] < np.array(sizes_obs)[:, None]
+
+    def feature_rows(self, agent: int, part: str) -> Array:
+        """Rows of the internal feature buffer holding ``part`` of agent ``agent``'s
+        observation (``part`` a key of ``env.observation_layout``)."""
+        return self._rows_of[agent][part]
+
+    def observation_layout(self, agent: str) -> dict[str, slice]:
+        """Where each part sits in ``agent``'s observation (as the ParallelEnv's)."""
+        return self.env.observation_layout(agent)
+
+    # --- randomness ----------------------------------------------------------------------------
+
+    @property
+    def np_randoms(self) -> list[np.random.Generator]:
+        """One generator per copy, seeded by :meth:`reset` as ``parallel_env.reset`` seeds."""
+        for k, g in enumerate(self._np_randoms):
+            if g is None:
+                self._np_randoms[k], self._np_random_seeds[k] = gymnasium.utils.seeding.np_random()
+        return self._np_randoms  # type: ignore[return-value]
+
+    def _seeds(self, seed: Any) -> list[int | None]:
+        E = self.num_envs
+        if seed is None:
+            return [None] * E
+        if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
+            return [int(seed) + k for k in range(E)]
+        if isinstance(seed, Sequence) and not isinstance(seed, str):
+            if len(seed) != E:
+                raise ValidationError(
+                    f"reset: seed is a list of {len(seed)} seeds; expected {E} (one per copy)"
+                )
+            return [None if s is None else int(s) for s in seed]
+        raise ValidationError(
+            f"reset: seed must be None, an int (copy k gets seed + k) or a list of {E} seeds; "
+            f"found {seed!r}"
+        )
+
+    # --- episode -------------------------------------------------------------------------------
+
+    def reset(
+        self, seed: Any = None, options: dict[str, Any] | Sequence[Any] | None = None
+    ) -> tuple[Array, dict[str, Any]]:
+        """Start a new episode in every copy.
+
+        Parameters
+        ----------
+        seed : None, int or sequence of E ints/None
+            An int seeds copy k with ``seed + k``; a list gives each copy its seed; None keeps
+            each copy's generator (a fresh one the first time), as ``parallel_env.reset()``.
+        options : mapping, sequence of E mappings/None, or None
+            ``parallel_env.reset`` options (``"x0"``, ``"w0"``), for all copies or per copy.
+
+        Returns
+        -------
+        observations : (E, N, obs_dim) float32 ndarray
+        infos : dict of batched arrays (see the module docstring)
+        """
+        E = self.num_envs
+        seeds = self._seeds(seed)
+        opts = self._options(options)
+        for k, s in enumerate(seeds):
+            if s is not None or self._np_randoms[k] is None:
+                self._np_randoms[k], self._np_random_seeds[k] = gymnasium.utils.seeding.np_random(s)
+        self._Z = np.zeros((self._n_rows, E))
+        self._x0 = np.empty((self.n0, E))
+        self._k = np.zeros(E, dtype=np.int64)
+        self._graph = np.zeros(E, dtype=np.intp)
+        self._next = np.zeros(E)
+        self._sched: list[Any] = [None] * E
+        self._clipped = self._noclip
+        self._new_episodes(np.arange(E), opts)
+        self._sync: int | None = 0
+        self._ready = True
+        obs, infos, _, _ = self._observe()
+        return obs, infos
+
+    def _options(self, options: Any) -> list[tuple[Array | None, Array | None]]:
+        """Per copy: (x0 override (S,) with NaN where free, w0 (N, n0)), validated."""
+        E = self.num_envs
+        if options is None:
+            return [(None, None)] * E
+        if isinstance(options, dict):
+            parsed = self._parse_options(options, "options")
+            return [parsed] * E
+        if isinstance(options, Sequence) and not isinstance(options, str):
+            if len(options) != E:
+                raise ValidationError(
+                    f"reset: options is a list of {len(options)}; expected {E} (one per copy)"
+                )
+            return [
+                (None, None) if o is None else self._parse_options(o, f"options[{k}]")
+                for k, o in enumerate(options)
+            ]
+        raise ValidationError(
+            f"reset options must be a mapping or a list of {E} mappings; found "
+            f"{type(options).__name__}"
+        )
+
+    def _parse_options(self, options: Any, where: str) -> tuple[Array | None, Array | None]:
+        if not isinstance(options, dict):
+            raise ValidationError(
+                f"reset {where} must be a mapping; found {type(options).__name__}"
+            )
+        unknown = set(options) - {"x0", "w0"}
+        if unknown:
+            raise ValidationError(
+                f"reset {where}: unknown key(s) {sorted(unknown)}; expected 'x0' and/or 'w0'"
+            )
+        eng, sc = self.engine, self.scenario
+        index = {a: i for i, a in enumerate(self.possible_agents)}
+        x0 = w0 = None
+        for key in ("x0", "w0"):
+            if key not in options:
+                continue
+            mapping = options[key]
+            if not isinstance(mapping, dict):
+                raise ValidationError(
+                    f"{where}[{key!r}] must be a mapping agent -> array; found "
+                    f"{type(mapping).__name__}"
+                )
+            if key == "x0":
+                x0 = np.full(self.S, np.nan)
+            else:
+                w0 = np.array(sc.w0, dtype=float)
+            for name, value in mapping.items():
+                if name not in index:
+                    raise ValidationError(f"{where}[{key!r}]: unknown agent {name!r}")
+                i = index[name]
+                label = f"{where}[{key!r}][{name!r}]"
+                if key == "x0":
+                    s, e = eng.x_start[i], eng.x_start[i + 1]
+                    v = as_vector(value, label, "", size=e - s)
+                    check_nonnegative(v, label)
+                    x0[s:e] = v
+                else:
+                    v = as_vector(value, label, "", size=self.n0)
+                    check_nonnegative(v, label)
+                    w0[i] = v
+        return x0, w0
+
+    def _new_episodes(self, copies: Array, opts: Sequence[tuple[Any, Any]]) -> None:
+        """Draw new episodes for ``copies`` into ``Z`` (in place), in ``parallel_env.reset``'s
+        order: initial states, then the switching schedule."""
+        sc = self.scenario
+        lo, hi = sc.x0_range
+        S, Z = self.S, self._Z
+        w_default = np.array(sc.w0, dtype=float)
+        x0_default = w_default.mean(axis=0)
+        W3 = self._w3(Z) if self._gen else None
+        xs = np.empty((S, len(copies)))
+        for j, c in enumerate(copies):
+            rng = self._np_randoms[c]
+            x = rng.uniform(lo, hi, size=S)
+            x_over, w_over = opts[c]
+            if x_over is not None:
+                x = np.where(np.isnan(x_over), x, x_over)
+            xs[:, j] = x
+            W = w_default if w_over is None else w_over
+            if W3 is not None:
+                W3[:, :, c] = W.T
+            self._x0[:, c] = x0_default if w_over is None else W.mean(axis=0)
+            sched = sc.switching.schedule(rng)
+            self._sched[c] = sched
+            self._graph[c] = sched.graph_at(0.0)
+            self._next[c] = sched.next_switch(0.0)
+        Z[self._sl["x"], copies] = xs
+        self._k[copies] = 0
+
+    def _w3(self, Z: Array) -> Array:
+        """The generator block of ``Z`` as a (n0, N, E) view."""
+        return Z[self._sl["w"]].reshape(self.n0, self.N, self.num_envs)
+
+    def step(self, actions: Any) -> tuple[Array, Array, Array, Array, dict[str, Any]]:
+        """Advance every copy by ``dt``.
+
+        Parameters
+        ----------
+        actions : (E, N, act_dim) array_like
+            Agent i of copy k applies ``actions[k, i, :m_i]``; padding is ignored. Finite
+            values outside ``[-action_bound, action_bound]`` are clipped (and flagged in
+            ``infos["action_clipped"]``); NaN or infinite values raise ValidationError.
+
+        Returns
+        -------
+        observations : (E, N, obs_dim) float32
+        rewards : (E, N) float64
+        terminations, truncations : (E, N) bool
+        infos : dict (see the module docstring)
+        """
+        if not self._ready:
+            raise ValidationError("step() called before reset()")
+        Zo = self._Z
+        self._put_actions(actions, Zo)
+        Z = np.empty_like(Zo)
+        X = Z[self._sl["x"]]
+        ux = Zo[: self.M + self.S]
+        if self.engine.sparse:
+            X[...] = self._BA @ ux
+        else:
+            np.matmul(self._BA, ux, out=X)
+        if not self.disturbance.is_zero:
+            self._disturb(Zo, X)
+        if self._gen:
+            self._step_generator(Zo, Z)
+        else:
+            self._update_graphs()
+        self._x0 = self._P @ self._x0
+        self._k += 1
+        if self._sync is not None:
+            self._sync += 1
+        self._Z = Z
+        obs, infos, rewards, dead = self._observe()
+        E, N = self.num_envs, self.N
+        if self._sync is not None:
+            trunc = np.full(E, self._sync >= self.max_cycles) & ~dead
+        else:
+            trunc = (self._k >= self.max_cycles) & ~dead
+        done = dead | trunc
+        any_done = bool(done.any())
+        if any_done:
+            terms = np.repeat(dead[:, None], N, axis=1)
+            truncs = np.repeat(trunc[:, None], N, axis=1)
+        else:  # shared read-only all-False arrays: the common step allocates nothing here
+            terms = truncs = self._false_en
+        if any_done:
+            copies = np.flatnonzero(done)
+            self._Z = self._Z.copy()  # the final infos are views of the old one
+            self._clipped = self._clipped.copy()
+            self._clipped[:, copies] = False
+            self._new_episodes(copies, [(None, None)] * E)  # as parallel_env.reset()
+            k0 = int(self._k[0])
+            self._sync = k0 if bool((self._k == k0).all()) else None
+            new_obs, new_infos, _, _ = self._observe()
+            new_infos["final_obs"] = obs
+            new_infos["_final_obs"] = done
+            new_infos["final_info"] = infos
+            new_infos["_final_info"] = done
+            obs, infos = new_obs, new_infos
+        return obs, rewards, terms, truncs, infos
+
+    # --- stepping pieces ------------------------------------------------------------------------
+
+    def _put_actions(self, actions: Any, Z: Array) -> None:
+        """Check the actions and write the clipped inputs into the ``u`` rows of ``Z``."""
+        E, N, D = self.num_envs, self.N, self.act_dim
+        try:
+            a = np.asarray(actions)
+        except (TypeError, ValueError):
+            raise ValidationError(f"actions are not numeric: {actions!r}") from None
+        if a.shape != (E, N, D):
+            raise ValidationError(
+                f"actions have shape {a.shape}; expected (num_envs, N, act_dim) = ({E}, {N}, {D})"
+            )
+        if a.dtype.kind not in "fiub":
+            try:
+                a = a.astype(np.float64)
+            except (TypeError, ValueError):
+                raise ValidationError(f"actions are not numeric (dtype {a.dtype})") from None
+        flat = a.reshape(E, N * D)
+        if self._u_pad:
+            flat = flat[:, self._u_cols]
+        U = Z[self._sl["u"]]
+        np.copyto(U, flat.T)
+        b = self.action_bound
+        if U.max() <= b and U.min() >= -b:  # finite and in range (NaN fails both)
+            self._clipped = self._noclip
+            return
+        bad = ~np.isfinite(U)
+        if bad.any():
+            r, c = np.argwhere(bad)[0]
+            i = int(self._u_agent[r])
+            raise ValidationError(
+                f"copy {c}, {self.possible_agents[i]}: action contains NaN or infinite values: "
+                f"{a[c, i, : self.engine.m[i]]!r}"
+            )
+        over = np.abs(U) > b
+        np.clip(U, -b, b, out=U)
+        self._clipped = np.logical_or.reduceat(over, self.engine.u_start[:-1], axis=0)
+
+    def _groups(self) -> list[tuple[int, Any]]:
+        """Copies that share their step index: [(k, columns)] (columns None = all)."""
+        if self._sync is not None:
+            return [(self._sync, None)]
+        ks, inv = np.unique(self._k, return_inverse=True)
+        return [(int(kv), np.flatnonzero(inv == j)) for j, kv in enumerate(ks)]
+
+    def _disturb(self, Zo: Array, X: Array) -> None:
+        """Add the disturbance integral over the step to ``X`` (in place), as
+        ``Engine.step_agents``: a piece at every disturbance breakpoint."""
+        h = self.dt
+        dist = self.disturbance
+        for kv, cols in self._groups():
+            t = kv * h
+            cuts = dist.breakpoints(t, t + h)
+            if not cuts:
+                v = self._disturbance_term(t, t + h, self._mats)
+                if cols is None:
+                    X += v[:, None]
+                else:
+                    X[:, cols] += v[:, None]
+                continue
+            # A breakpoint inside the step: redo these copies piece by piece.
+            sel = slice(None) if cols is None else cols
+            x = Zo[self._sl["x"]][:, sel]
+            u = Zo[self._sl["u"]][:, sel]
+            edges = [t, *cuts, t + h]
+            for a, b in itertools.pairwise(edges):
+                if b - a <= TIME_TOL * max(1.0, abs(b)):
+                    continue
+                mats = self.engine.agent_matrices(b - a)
+                x = mats[0] @ x + mats[1] @ u
+                x += self._disturbance_term(a, b, mats)[:, None]
+            X[:, sel] = x
+
+    def _disturbance_term(self, a: float, b: float, mats: tuple[Any, ...]) -> Array:
+        dist = self.disturbance
+        if dist.exact:
+            J0, Jc, Js = mats[2:]
+            alpha, beta, gamma = dist.coefficients(a, b)
+            s, c = math.sin(dist.omega * a), math.cos(dist.omega * a)
+            return J0 @ alpha + Jc @ (s * beta + c * gamma) + Js @ (c * beta - s * gamma)
+        offsets, weights = mats[2:]
+        v = np.zeros(self.S)
+        for k, sk in enumerate(offsets):
+            v = v + weights[k] @ dist(a + sk)
+        return v
+
+    def _pieces(self, sched: Any, t: float) -> list[tuple[int, float]]:
+        """The (graph, length) pieces of [t, t + dt], as Engine.step_generator splits them."""
+        end = t + self.dt
+        tol = TIME_TOL * max(1.0, abs(end))
+        out = []
+        a = t
+        while end - a > tol:
+            nxt = sched.next_switch(a)
+            b = end if nxt >= end - tol else nxt
+            out.append((sched.graph_at(a), b - a))
+            a = b
+        return out
+
+    def _apply_generator(self, Wc: Array, g: int, s: float, out: Array | None = None) -> Array:
+        """``e^{-mu L_g s} W e^{A0^T s}`` in the (n0, N, copies) layout."""
+        n0 = self.n0
+        if s == self.dt:
+            K = self._K[g]
+            if K is not None:  # small: one product with kron(e^{A0 s}, e^{-mu L s})
+                W2 = Wc.reshape(n0 * self.N, -1)
+                if out is None:
+                    return (K @ W2).reshape(Wc.shape)
+                np.matmul(K, W2, out=out.reshape(W2.shape))
+                return out
+            P = self._P
+            GW = np.matmul(self._G[g], Wc)
+        else:
+            eng = self.engine
+            P = eng.pattern_matrix(s)
+            if self.N <= EIG_ABOVE:
+                GW = np.matmul(consensus_exponential(eng.laplacians[g], eng.mu, s), Wc)
+            else:
+                if g not in self._eig:
+                    self._eig[g] = np.linalg.eigh(eng.laplacians[g])
+                lam, V = self._eig[g]
+                decay = np.exp(-eng.mu * s * lam)[:, None]
+                GW = np.matmul(V, decay * np.matmul(V.T, Wc))
+        if out is None:
+            return (P @ GW.reshape(n0, -1)).reshape(GW.shape)
+        np.matmul(P, GW.reshape(n0, -1), out=out.reshape(n0, -1))
+        return out
+
+    def _step_generator(self, Zo: Array, Z: Array) -> None:
+        """Advance W from ``Zo`` into ``Z``, splitting at switching instants."""
+        h = self.dt
+        W = self._w3(Zo)
+        Wn = self._w3(Z)
+        if self._sync is not None and self._shared_schedule:
+            # Every copy has the same schedule and time: one plan for all.
+            t = self._sync * h
+            end = t + h
+            tol = TIME_TOL * max(1.0, abs(end))
+            nxt = float(self._next[0])
+            if nxt >= end - tol:
+                self._apply_generator(W, int(self._graph[0]), h, out=Wn)
+            else:
+                for g, s in self._pieces(self._sched[0], t):
+                    W = self._apply_generator(W, g, s)
+                Wn[...] = W
+            if nxt <= end + tol:
+                sched = self._sched[0]
+                t_new = (self._sync + 1) * h
+                self._graph[:] = sched.graph_at(t_new)
+                self._next[:] = sched.next_switch(t_new)
+            return
+        t = self._k * h
+        end = t + h
+        tol = TIME_TOL * np.maximum(1.0, np.abs(end))
+        inner = self._next < end - tol
+        crossing = self._next <= end + tol
+        graphs = self._graph
+        if not inner.any() and graphs.min() == graphs.max():
+            self._apply_generator(W, int(graphs[0]), h, out=Wn)
+        else:
+            plain = ~inner
+            for g in np.unique(graphs[plain]):
+                cols = np.flatnonzero(plain & (graphs == g))
+                Wn[:, :, cols] = self._apply_generator(W[:, :, cols], int(g), h)
+            for _, cols in self._crossing_groups(np.flatnonzero(inner)):
+                Wc = W[:, :, cols]
+                for g, s in self._pieces(self._sched[cols[0]], float(t[cols[0]])):
+                    Wc = self._apply_generator(Wc, g, s)
+                Wn[:, :, cols] = Wc
+        if crossing.any():
+            self._advance_graphs(np.flatnonzero(crossing))
+
+    def _crossing_groups(self, copies: Array) -> list[tuple[int, Array]]:
+        """Copies with identical schedules and times step alike (deterministic switching)."""
+        if not len(copies):
+            return []
+        if not self._shared_schedule:
+            return [(int(c), np.array([c])) for c in copies]
+        ks = self._k[copies]
+        return [(int(kv), copies[ks == kv]) for kv in np.unique(ks)]
+
+    def _advance_graphs(self, copies: Array) -> None:
+        """Active graph and next switch at the end of the step for ``copies``."""
+        h = self.dt
+        for _, cols in self._crossing_groups(copies):
+            sched = self._sched[cols[0]]
+            t_new = float((self._k[cols[0]] + 1) * h)
+            self._graph[cols] = sched.graph_at(t_new)
+            self._next[cols] = sched.next_switch(t_new)
+
+    def _update_graphs(self) -> None:
+        """Without a generator only the active graph moves."""
+        h = self.dt
+        end = (self._k + 1) * h
+        tol = TIME_TOL * np.maximum(1.0, np.abs(end))
+        crossing = self._next <= end + tol
+        if crossing.any():
+            self._advance_graphs(np.flatnonzero(crossing))
+
+    # --- observations ---------------------------------------------------------------------------
+
+    def _observe(self) -> tuple[Array, dict[str, Any], Array, Array]:
+        """Fill the observation rows of ``Z``; observations, infos, rewards (E, N) and the
+        terminated flags (E,) of all copies."""
+        eng, Z, sl = self.engine, self._Z, self._sl
+        E, N, l = self.num_envs, self.N, self.l
+        X = Z[sl["x"]]
+        Y = Z[sl["y"]]
+        nb = Z[sl["nb"]]
+        graphs = self._graph
+        uniform = graphs.min() == graphs.max()
+        g = int(graphs[0])
+        if uniform and not eng.sparse:  # y and the neighbour terms in one product
+            np.matmul(self._CL[g], X, out=Z[sl["y"].start : sl["nb"].stop])
+        elif eng.sparse:
+            Y[...] = eng.C @ X
+        else:
+            np.matmul(eng.C, X, out=Y)
+        y0 = self._C0 @ self._x0  # (l, E)
+        if self._gen:
+            np.matmul(self._C0, Z[sl["w"]].reshape(self.n0, -1), out=Z[sl["c0w"]].reshape(l, -1))
+        deg = Z[sl["deg"]]
+        if uniform:
+            if eng.sparse:
+                np.matmul(self._Lneg[g], Y.reshape(N, l * E), out=nb.reshape(N, l * E))
+            deg[...] = self._deg[:, g : g + 1]
+        else:
+            Yg = Y.reshape(N, l, E)
+            nb3 = nb.reshape(N, l, E)
+            for g in np.unique(graphs):
+                cols = np.flatnonzero(graphs == g)
+                part = np.matmul(self._Lneg[g], Yg[:, :, cols].reshape(N, -1))
+                nb3[:, :, cols] = part.reshape(N, l, len(cols))
+            deg[...] = self._deg[:, graphs]
+        Z[self._zero_row] = 0.0
+        Z[self._one_row] = 1.0
+        obs = Z[self.M :].astype(np.float32)[self._gidx].T.reshape(E, N, self.obs_dim)
+        err = Y.reshape(N, l, E) - y0[None]
+        if l == 1:
+            r = err[:, 0, :] ** 2
+        else:
+            r = (err * err).sum(axis=1)
+        if X.min() >= 0.0:
+            viol = self._zero_ne
+            dead = np.zeros(E, dtype=bool)
+        else:
+            viol = X[self._viol_rows.ravel()].reshape(self._viol_shape).min(axis=0)
+            np.negative(viol, out=viol)
+            np.maximum(viol, 0.0, out=viol)
+            if self.positivity == "terminate":
+                dead = (viol > self.positivity_tol).any(axis=0)
+            else:
+                dead = np.zeros(E, dtype=bool)
+            v2 = viol * viol
+            v2 *= self.positivity_weight
+            r += v2
+        r *= -self.dt  # bitwise -(|e|^2 + weight v^2) dt, as the ParallelEnv
+        h = self.dt
+        if self._sync is not None:
+            t = np.full(E, self._sync * h)
+            if self.disturbance.is_zero:
+                d = self._zero_eq
+            else:
+                d = np.broadcast_to(self.disturbance(self._sync * h), (E, self.q))
+        else:
+            t = self._k * h
+            ks, inv = np.unique(self._k, return_inverse=True)
+            d = np.stack([self.disturbance(kv * h) for kv in ks])[inv.ravel()]
+        infos = {
+            "t": t,
+            "x": X.T,
+            "y": Y.reshape(N, l, E).transpose(2, 0, 1),
+            "y0": y0.T,
+            "e": err.transpose(2, 0, 1),
+            "d": d,
+            "graph": graphs.copy(),
+            "positivity_violation": viol.T,
+            "action_clipped": self._clipped.T,
+        }
+        return obs, infos, r.T, dead
+
+    def features(self) -> Array:
+        """The internal (rows, E) array of the last step: state, input, generator and every
+        observation entry as rows (:meth:`feature_rows`); adapters gather their own
+        observation layouts from it. Read only."""
+        return self._Z
+
+    def close(self) -> None:
+        self.env.close()

@@ -1,0 +1,196 @@
+"""vector_env: batched copies that reproduce parallel_env, and its batched policy and adapter."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import posc_env
+from posc_env.errors import ValidationError
+from posc_env.random_scenario import random_scenario
+from posc_env.scenarios import paper
+from posc_env.vector import vector_env
+
+RANDOM_SWITCHING = {"kind": "random", "min_dwell": 3.3, "max_dwell": 7.1}
+
+
+def _actions(rng, venv, scale):
+    a = rng.uniform(-scale, scale, size=(venv.num_envs, venv.N, venv.act_dim))
+    a[:, ~venv.action_mask] = rng.uniform(-1e9, 1e9)  # padding is ignored
+    return a
+
+
+def _dict_actions(env, a):
+    return {ag: a[i, : env.action_space(ag).shape[0]] for i, ag in enumerate(env.possible_agents)}
+
+
+def _check_copy(venv, c, obs, infos, o, inf, where):
+    """Copy c of the batched arrays against one ParallelEnv's dicts."""
+    env0 = venv.env
+    xs = env0.engine.x_start
+    for i, ag in enumerate(env0.possible_agents):
+        d = o[ag].size
+        np.testing.assert_allclose(obs[c, i, :d], o[ag], rtol=1e-6, atol=1e-6, err_msg=where)
+        assert not obs[c, i, d:].any(), where
+        np.testing.assert_allclose(infos["x"][c, xs[i] : xs[i + 1]], inf[ag]["x"], rtol=1e-10)
+        np.testing.assert_allclose(infos["y"][c, i], inf[ag]["y"], rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(infos["e"][c, i], inf[ag]["e"], rtol=1e-9, atol=1e-10)
+        np.testing.assert_allclose(infos["y0"][c], inf[ag]["y0"], rtol=1e-12)
+        np.testing.assert_allclose(infos["d"][c], inf[ag]["d"], rtol=1e-12, atol=1e-15)
+        assert infos["t"][c] == pytest.approx(inf[ag]["t"], abs=1e-12), where
+        assert infos["graph"][c] == inf[ag]["graph"], where
+        assert infos["positivity_violation"][c, i] == pytest.approx(
+            inf[ag]["positivity_violation"], rel=1e-9, abs=1e-12
+        )
+        assert bool(infos["action_clipped"][c, i]) == inf[ag]["action_clipped"], where
+
+
+def _run_side_by_side(kwargs, seeds, steps, scale, act_seed=0):
+    """Step a vector_env and len(seeds) ParallelEnvs with the same actions; compare all."""
+    E = len(seeds)
+    venv = vector_env(E, **kwargs)
+    envs = [posc_env.parallel_env(**kwargs) for _ in range(E)]
+    obs, infos = venv.reset(seed=list(seeds))
+    for c, (env, s) in enumerate(zip(envs, seeds, strict=True)):
+        o, inf = env.reset(seed=s)
+        _check_copy(venv, c, obs, infos, o, inf, "reset")
+    rng = np.random.default_rng(act_seed)
+    ends = 0
+    for k in range(steps):
+        a = _actions(rng, venv, scale)
+        obs, rew, term, trunc, infos = venv.step(a)
+        for c, env in enumerate(envs):
+            o, r, te, tr, inf = env.step(_dict_actions(env, a[c]))
+            where = f"step {k}, copy {c}"
+            for i, ag in enumerate(env.possible_agents):
+                assert rew[c, i] == pytest.approx(r[ag], rel=1e-9, abs=1e-12), where
+                assert term[c, i] == te[ag] and trunc[c, i] == tr[ag], where
+            if not env.agents:  # the copy was reset: final values in final_obs/final_info
+                ends += 1
+                assert infos["_final_obs"][c] and infos["_final_info"][c]
+                _check_copy(venv, c, infos["final_obs"], infos["final_info"], o, inf, where)
+                o, inf = env.reset()
+            _check_copy(venv, c, obs, infos, o, inf, where)
+    return ends
+
+
+def test_one_copy_reproduces_parallel_env_random_switching_and_abs_sin():
+    # dt = 1 and 400 steps: a |sin(0.01 t)| breakpoint at t = 314.16 s falls inside a step, and
+    # random dwell times put switching instants inside steps; two episodes (auto-reset).
+    sc = paper("abs_sin").replace(switching=RANDOM_SWITCHING)
+    ends = _run_side_by_side(dict(scenario=sc, dt=1.0, max_cycles=330), [7], 700, scale=2.0)
+    assert ends == 2
+
+
+def test_one_copy_reproduces_parallel_env_paper_defaults():
+    ends = _run_side_by_side(dict(max_cycles=150), [3], 160, scale=50.0)
+    assert ends == 1
+
+
+def test_copies_reproduce_independent_envs_with_terminations():
+    # positivity="terminate" with large random inputs: copies end at different steps, so they
+    # run at different times (disturbance, switching) and reset independently.
+    sc = paper("abs_sin").replace(switching=RANDOM_SWITCHING)
+    kwargs = dict(scenario=sc, dt=0.7, max_cycles=60, positivity="terminate")
+    ends = _run_side_by_side(kwargs, [11, 5, 2024, 8], 150, scale=4.0)
+    assert ends > 8
+
+
+def test_heterogeneous_inputs_output_mode_and_no_generator():
+    sc = random_scenario(6, seed=3)
+    assert len({a.m for a in sc.agents}) > 1  # padded actions
+    for kwargs in (
+        dict(scenario=sc, max_cycles=25, observation="output"),
+        dict(scenario=sc, max_cycles=25, reference="none"),
+    ):
+        _run_side_by_side(kwargs, [1, 2], 55, scale=3.0)
+
+
+def test_sparse_engine_path():
+    sc = random_scenario(90, seed=1)
+    venv = vector_env(2, scenario=sc, max_cycles=10)
+    assert venv.engine.sparse
+    _run_side_by_side(dict(scenario=sc, max_cycles=10), [4, 5], 12, scale=1.0)
+
+
+def test_int_seed_seeds_copy_k_with_seed_plus_k():
+    venv = vector_env(3, max_cycles=5)
+    obs, infos = venv.reset(seed=10)
+    for k in range(3):
+        env = posc_env.parallel_env(max_cycles=5)
+        o, inf = env.reset(seed=10 + k)
+        np.testing.assert_array_equal(infos["x"][k], np.concatenate([inf[a]["x"] for a in o]))
+    again, _ = venv.reset(seed=10)
+    np.testing.assert_array_equal(obs, again)
+    fresh, _ = venv.reset()  # no seed: every copy continues its own stream
+    assert not np.array_equal(fresh, obs)
+
+
+def test_shapes_masks_and_spaces():
+    venv = vector_env(4)
+    obs, infos = venv.reset(seed=0)
+    assert obs.shape == (4, 8, 8) and obs.dtype == np.float32
+    assert venv.observation_mask.shape == (8, 8)
+    assert venv.observation_mask.sum(axis=1).tolist() == [8, 8, 7, 7, 7, 7, 8, 7]
+    assert not obs[:, ~venv.observation_mask].any()
+    assert venv.action_mask.all() and venv.act_dim == 1
+    assert venv.observation_space.shape == (4, 8, 8)
+    assert venv.single_action_space.shape == (8, 1)
+    assert infos["x"].shape == (4, 19) and infos["y"].shape == (4, 8, 1)
+    obs, rew, term, trunc, infos = venv.step(np.zeros((4, 8, 1)))
+    assert rew.shape == term.shape == trunc.shape == (4, 8)
+    assert "final_obs" not in infos
+
+
+def test_clipping_is_flagged_per_copy_and_agent():
+    venv = vector_env(2, action_bound=1.0)
+    venv.reset(seed=0)
+    a = np.zeros((2, 8, 1))
+    a[1, 3, 0] = 5.0
+    _, _, _, _, infos = venv.step(a)
+    assert infos["action_clipped"].tolist() == [[False] * 8, [False] * 3 + [True] + [False] * 4]
+
+
+def test_options_for_all_or_each_copy():
+    venv = vector_env(2)
+    x0 = {"agent_1": [1.0, 2.0, 3.0]}
+    _, infos = venv.reset(seed=0, options={"x0": x0})
+    np.testing.assert_array_equal(infos["x"][:, :3], [[1, 2, 3], [1, 2, 3]])
+    _, infos = venv.reset(seed=0, options=[None, {"w0": {"agent_2": [0.0, 0.0]}}])
+    env = posc_env.parallel_env()
+    _, inf = env.reset(seed=1, options={"w0": {"agent_2": [0.0, 0.0]}})
+    np.testing.assert_allclose(infos["y0"][1], inf["agent_1"]["y0"])
+    with pytest.raises(ValidationError, match=r"unknown agent 'nobody'"):
+        venv.reset(options={"x0": {"nobody": [1.0]}})
+    with pytest.raises(ValidationError, match=r"options\['x0'\]\['agent_1'\] must be nonneg"):
+        venv.reset(options={"x0": {"agent_1": [-1.0, 0.0, 0.0]}})
+    with pytest.raises(ValidationError, match=r"options is a list of 1; expected 2"):
+        venv.reset(options=[{}])
+
+
+def test_errors():
+    with pytest.raises(ValidationError, match=r"num_envs must be a positive integer; found 0"):
+        vector_env(0)
+    with pytest.raises(ValidationError, match=r"vector_env does not render"):
+        vector_env(2, render_mode="rgb_array")
+    with pytest.raises(ValidationError, match=r"dt must be finite and > 0"):
+        vector_env(2, dt=-1.0)
+    venv = vector_env(3)
+    with pytest.raises(ValidationError, match=r"step\(\) called before reset\(\)"):
+        venv.step(np.zeros((3, 8, 1)))
+    venv.reset(seed=0)
+    with pytest.raises(
+        ValidationError, match=r"actions have shape \(3, 8\); expected .*\(3, 8, 1\)"
+    ):
+        venv.step(np.zeros((3, 8)))
+    a = np.zeros((3, 8, 1))
+    a[2, 4, 0] = np.nan
+    with pytest.raises(ValidationError, match=r"copy 2, agent_5: action contains NaN"):
+        venv.step(a)
+    a[2, 4, 0] = -np.inf
+    with pytest.raises(ValidationError, match=r"copy 2, agent_5: action contains NaN or inf"):
+        venv.step(a)
+    with pytest.raises(ValidationError, match=r"a list of 2 seeds; expected 3"):
+        venv.reset(seed=[1, 2])
+    with pytest.raises(ValidationError, match=r"seed must be None, an int"):
+        venv.reset(seed="x")
