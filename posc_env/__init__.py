@@ -23,7 +23,29 @@ from .rollout import Rollout, rollout
 
 __version__ = "0.1.0"
 
+#: Names resolved on first use, so ``import posc_env`` needs neither cvxpy nor torch.
+_LAZY = {
+    "ReferencePolicy": ("posc_env.control.policy", "ReferencePolicy"),
+    "design": ("posc_env.control", "design"),
+    "paper_design": ("posc_env.control", "paper_design"),
+    "vector_env": ("posc_env.vector", "vector_env"),
+}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        import importlib
+
+        module, attr = _LAZY[name]
+        return getattr(importlib.import_module(module), attr)
+    raise AttributeError(f"module 'posc_env' has no attribute {name!r}")
+
+
 __all__ = [
+    "ReferencePolicy",
+    "design",
+    "paper_design",
+    "vector_env",
     "DesignError",
     "PositiveConsensusEnv",
     "Rollout",

@@ -13,6 +13,7 @@ from .engine import Engine
 from .errors import ValidationError
 from .scenario import Scenario
 from .scenarios import paper
+from .topology import Schedule
 from .validation import Array, as_vector, check_choice, check_nonnegative, check_positive_scalar
 
 OBSERVATIONS = ("state", "output")
@@ -243,6 +244,11 @@ class PositiveConsensusEnv(ParallelEnv):
         if self._np_random is None:
             self._np_random, self._np_random_seed = gymnasium.utils.seeding.np_random()
         return self._np_random
+
+    @property
+    def schedule(self) -> Schedule:
+        """This episode's switching schedule (drawn at reset from ``np_random``)."""
+        return self._schedule
 
     def observation_layout(self, agent: str) -> dict[str, slice]:
         """Where each part sits in ``agent``'s observation vector.
