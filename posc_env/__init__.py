@@ -42,18 +42,18 @@ def __getattr__(name: str) -> Any:
 
 
 __all__ = [
-    "ReferencePolicy",
-    "design",
-    "paper_design",
-    "vector_env",
     "DesignError",
     "PositiveConsensusEnv",
+    "ReferencePolicy",
     "Rollout",
     "ValidationError",
+    "design",
     "env",
+    "paper_design",
     "parallel_env",
     "raw_env",
     "rollout",
+    "vector_env",
 ]
 
 
