@@ -44,7 +44,7 @@ class Args:
     """'none', 'abs_sin' (d = |sin(0.01 t)|) or 'mixed' (copies alternate the two)"""
     mode: str = "shared"
     """'shared' (one network for all agents) or 'independent' (one learner per agent)"""
-    total_timesteps: int = 200_000
+    total_timesteps: int = 250_000
     """agent-steps to train for (each env step of a copy counts 8, one per agent)"""
     n_envs: int = 2
     """env copies run side by side (slots = 8 * n_envs)"""
@@ -66,8 +66,8 @@ class Args:
     """minibatch size"""
     tau: float = 0.005
     """target-network soft-update rate"""
-    gamma: float = 0.99
-    """discount factor (horizon ~100 steps = 50 s)"""
+    gamma: float = 0.95
+    """discount factor (horizon ~20 steps = 10 s, the time scale of the tracking transient)"""
     train_freq: int = 1
     """update every this many vector steps (one vector step = 8 * n_envs agent-steps)"""
     gradient_steps: int = 2
