@@ -194,3 +194,114 @@ def test_errors():
         venv.reset(seed=[1, 2])
     with pytest.raises(ValidationError, match=r"seed must be None, an int"):
         venv.reset(seed="x")
+
+
+# --- the batched reference policy ----------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("feedback", "gains", "kwargs"),
+    [
+        ("output", "paper", {}),
+        ("state", "designed", {"disturbance": "abs_sin"}),
+        ("output", "designed", {"observation": "output"}),
+    ],
+)
+def test_batched_policy_matches_reference_policy(feedback, gains, kwargs):
+    from posc_env.control.policy import ReferencePolicy
+    from posc_env.vector import BatchedReferencePolicy
+
+    E, seeds = 3, [1, 2, 3]
+    kwargs = dict(max_cycles=30, **kwargs)
+    venv = vector_env(E, **kwargs)
+    pol = BatchedReferencePolicy(venv, gains=gains, feedback=feedback)
+    envs = [posc_env.parallel_env(**kwargs) for _ in range(E)]
+    singles = [ReferencePolicy(e, gains=pol.design, feedback=feedback) for e in envs]
+    obs, _ = venv.reset(seed=seeds)
+    dict_obs = [e.reset(seed=s)[0] for e, s in zip(envs, seeds, strict=True)]
+    state, states, start = None, [None] * E, np.ones(E, dtype=bool)
+    for _ in range(70):  # two episodes and a bit: the observers restart at the auto-reset
+        actions, state = pol.predict(obs, state, start)
+        assert actions.shape == (E, 8, 1)
+        for c, (env, p) in enumerate(zip(envs, singles, strict=True)):
+            act, states[c] = p.predict(dict_obs[c], states[c], bool(start[c]))
+            for i, ag in enumerate(env.possible_agents):
+                np.testing.assert_allclose(actions[c, i], act[ag], rtol=1e-12, atol=1e-12)
+            if feedback == "output":
+                np.testing.assert_allclose(state[c], states[c], rtol=1e-12, atol=1e-12)
+            dict_obs[c] = env.step(act)[0]
+            if not env.agents:
+                dict_obs[c] = env.reset()[0]
+        obs, _, term, trunc, _ = venv.step(actions)
+        start = (term | trunc).any(axis=1)
+
+
+def test_batched_policy_errors():
+    from posc_env.vector import BatchedReferencePolicy
+
+    with pytest.raises(ValidationError, match=r"needs a vector_env; found PositiveConsensusEnv"):
+        BatchedReferencePolicy(posc_env.parallel_env(), gains="paper")
+    with pytest.raises(ValidationError, match=r"reference='generator'"):
+        BatchedReferencePolicy(vector_env(2, reference="none"), gains="paper")
+    pol = BatchedReferencePolicy(vector_env(2), gains="paper")
+    with pytest.raises(ValidationError, match=r"observations have shape \(3, 8, 8\); expected"):
+        pol.predict(np.zeros((3, 8, 8), dtype=np.float32))
+    with pytest.raises(ValidationError, match=r"state has shape \(2, 3\); expected \(2, 19\)"):
+        pol.predict(np.zeros((2, 8, 8), dtype=np.float32), state=np.zeros((2, 3)))
+
+
+# --- the stable-baselines3 adapter ---------------------------------------------------------------
+
+
+def test_sb3_adapter_matches_shared_policy_vecenv():
+    pytest.importorskip("stable_baselines3")
+    from posc_env.sb3 import SharedPolicyVecEnv
+    from posc_env.vector import sb3_vec_env
+
+    sc = random_scenario(5, seed=2)
+    for kwargs in (dict(max_cycles=7), dict(scenario=sc, max_cycles=6, positivity="terminate")):
+        ours = sb3_vec_env(vector_env(3, **kwargs), action_scale=5.0, reward_scale=0.5)
+        ref = SharedPolicyVecEnv(
+            [posc_env.parallel_env(**kwargs) for _ in range(3)], action_scale=5.0, reward_scale=0.5
+        )
+        ours.seed(4)
+        ref.seed(4)
+        np.testing.assert_allclose(ours.reset(), ref.reset(), rtol=1e-6)
+        rng = np.random.default_rng(0)
+        ends = 0
+        for _ in range(20):
+            act = rng.uniform(-1.5, 1.5, size=(ours.num_envs, ours.layout.act_dim))
+            oa, ra, da, ia = ours.step(act.astype(np.float32))
+            ob, rb, db, ib = ref.step(act.astype(np.float32))
+            np.testing.assert_allclose(oa, ob, rtol=1e-6, atol=1e-6)
+            np.testing.assert_allclose(ra, rb, rtol=1e-5)
+            np.testing.assert_array_equal(da, db)
+            for x, y in zip(ia, ib, strict=True):
+                if "terminal_observation" in y:
+                    ends += 1
+                    np.testing.assert_allclose(
+                        x["terminal_observation"], y["terminal_observation"], rtol=1e-6, atol=1e-6
+                    )
+                    assert x["TimeLimit.truncated"] == y["TimeLimit.truncated"]
+                    assert x["episode"]["r"] == pytest.approx(y["episode"]["r"], rel=1e-9)
+                    assert x["episode"]["l"] == y["episode"]["l"]
+        assert ends > 0
+
+
+def test_sb3_adapter_trains_ppo_and_concatenates_groups():
+    pytest.importorskip("stable_baselines3")
+    from stable_baselines3 import PPO
+
+    from posc_env.vector import sb3_vec_env
+
+    venv = sb3_vec_env(
+        [vector_env(2, max_cycles=20), vector_env(1, max_cycles=20, disturbance="abs_sin")]
+    )
+    assert venv.num_envs == 24
+    model = PPO("MlpPolicy", venv, n_steps=8, batch_size=64, n_epochs=1, seed=0)
+    model.learn(total_timesteps=192)
+    assert venv.get_attr("dt", [0, 23]) == [0.1, 0.1]
+    with pytest.raises(ValidationError, match=r"venvs\[1\]: agents or spaces differ"):
+        sb3_vec_env([vector_env(1), vector_env(1, reference="none")])
+    with pytest.raises(ValidationError, match=r"actions have shape \(3, 1\); expected \(24, 1\)"):
+        venv.step_async(np.zeros((3, 1)))
