@@ -80,9 +80,34 @@ __all__ = [
 
 #: Generators with n0 * N up to this are stepped with one dense kron(e^{A0 h}, e^{-mu L h}).
 KRON_UP_TO = 256
-#: Above this many agents, generator pieces of unusual length (a switch inside a step) are
-#: applied through a cached eigendecomposition of the Laplacian instead of a fresh expm.
-EIG_ABOVE = 64
+#: Above this many agents the generator and the neighbour terms use sparse Laplacians: the
+#: consensus exponential is applied by uniformisation (no dense N x N matrix, no eigh).
+SPARSE_GRAPH_ABOVE = 128
+#: Uniformisation: each sub-step has mu * s * max degree at most this, and the Poisson tail
+#: left out of the series is below ``UNIFORM_TAIL`` (relative).
+UNIFORM_RATE = 4.0
+UNIFORM_TAIL = 1e-18
+
+
+def _uniform_terms(c: float) -> int:
+    """Smallest K with P(Poisson(c) > K) < UNIFORM_TAIL."""
+    p = cdf = math.exp(-c)
+    k = 0
+    while 1.0 - cdf > UNIFORM_TAIL and k < 200:
+        k += 1
+        p *= c / k
+        cdf += p
+    return k + 1
+
+
+def _sparse_laplacian(graph: Any) -> Any:
+    """The Laplacian of ``graph`` as CSR, built from its edge list."""
+    N = graph.n_agents
+    e = np.array(graph.edges, dtype=np.intp).reshape(-1, 2)
+    i = np.concatenate([e[:, 0], e[:, 1]])
+    j = np.concatenate([e[:, 1], e[:, 0]])
+    A = sp.csr_matrix((np.ones(len(i)), (i, j)), shape=(N, N))
+    return (sp.diags(np.asarray(A.sum(axis=1)).ravel()) - A).tocsr()
 
 
 def vector_env(num_envs: int, **kwargs: Any) -> VectorPositiveConsensusEnv:
@@ -178,15 +203,21 @@ class VectorPositiveConsensusEnv:
         Ad, Bd = self._mats[0], self._mats[1]
         self._BA = sp.hstack([Bd, Ad], format="csr") if eng.sparse else np.hstack([Bd, Ad])
         self._C0 = sc.pattern.C0
-        self._G = [eng.generator_matrix(g, h) for g in range(len(sc.graphs))]
-        small = self.n0 * N <= KRON_UP_TO
-        self._K = [np.kron(self._P, G) if small else None for G in self._G]
-        self._Lneg = [-lap for lap in eng.laplacians]
-        if not eng.sparse:  # [C; -(L (x) I_l) C]: outputs and neighbour terms together
+        self._sparse_graph = N > SPARSE_GRAPH_ABOVE
+        if self._sparse_graph:
+            self._K = [None] * len(sc.graphs)
+            self._G = []
+            self._Lneg = [-_sparse_laplacian(g) for g in sc.graphs]
+            self._uniform: dict[tuple[int, float], tuple[Any, float, int, int]] = {}
+        else:
+            self._G = [eng.generator_matrix(g, h) for g in range(len(sc.graphs))]
+            small = self.n0 * N <= KRON_UP_TO
+            self._K = [np.kron(self._P, G) if small else None for G in self._G]
+            self._Lneg = [-lap for lap in eng.laplacians]
+        if not eng.sparse and not self._sparse_graph:  # [C; -(L (x) I_l) C]: y and nb
             Ck = eng.C
             self._CL = [np.vstack([Ck, (np.kron(Ln, np.eye(self.l)) @ Ck)]) for Ln in self._Lneg]
         self._deg = np.stack([g.degrees for g in sc.graphs], axis=1)  # (N, n_graphs)
-        self._eig: dict[int, tuple[Array, Array]] = {}
         # Per agent, its state rows padded to the largest order by repeating the last one
         # (the most negative component is then a plain min over the first axis).
         nmax = int(eng.n.max())
@@ -596,31 +627,59 @@ class VectorPositiveConsensusEnv:
     def _apply_generator(self, Wc: Array, g: int, s: float, out: Array | None = None) -> Array:
         """``e^{-mu L_g s} W e^{A0^T s}`` in the (n0, N, copies) layout."""
         n0 = self.n0
-        if s == self.dt:
-            K = self._K[g]
-            if K is not None:  # small: one product with kron(e^{A0 s}, e^{-mu L s})
-                W2 = Wc.reshape(n0 * self.N, -1)
-                if out is None:
-                    return (K @ W2).reshape(Wc.shape)
-                np.matmul(K, W2, out=out.reshape(W2.shape))
-                return out
-            P = self._P
+        K = self._K[g] if s == self.dt else None
+        if K is not None:  # small: one product with kron(e^{A0 s}, e^{-mu L s})
+            W2 = Wc.reshape(n0 * self.N, -1)
+            if out is None:
+                return (K @ W2).reshape(Wc.shape)
+            np.matmul(K, W2, out=out.reshape(W2.shape))
+            return out
+        eng = self.engine
+        P = self._P if s == self.dt else eng.pattern_matrix(s)
+        if self._sparse_graph:
+            GW = self._consensus_uniform(Wc, g, s)
+        elif s == self.dt:
             GW = np.matmul(self._G[g], Wc)
-        else:
-            eng = self.engine
-            P = eng.pattern_matrix(s)
-            if self.N <= EIG_ABOVE:
-                GW = np.matmul(consensus_exponential(eng.laplacians[g], eng.mu, s), Wc)
-            else:
-                if g not in self._eig:
-                    self._eig[g] = np.linalg.eigh(eng.laplacians[g])
-                lam, V = self._eig[g]
-                decay = np.exp(-eng.mu * s * lam)[:, None]
-                GW = np.matmul(V, decay * np.matmul(V.T, Wc))
+        else:  # a piece cut by a switching instant
+            GW = np.matmul(consensus_exponential(eng.laplacians[g], eng.mu, s), Wc)
         if out is None:
             return (P @ GW.reshape(n0, -1)).reshape(GW.shape)
         np.matmul(P, GW.reshape(n0, -1), out=out.reshape(n0, -1))
         return out
+
+    def _consensus_uniform(self, Wc: Array, g: int, s: float) -> Array:
+        """``e^{-mu L_g s}`` applied to every (N, .) slice of ``Wc`` by uniformisation.
+
+        With ``d`` the largest degree, ``e^{-mu s L} = e^{-c} e^{mu s (d I - L)}``,
+        ``c = mu s d``, and ``d I - L >= 0``: the Taylor series has nonnegative terms only (no
+        cancellation, the result stays nonnegative) and is cut where the Poisson(c) tail is
+        below ``UNIFORM_TAIL``; long pieces are split so that ``c <= UNIFORM_RATE``. Cost: a
+        few sparse products with the Laplacian's nonzeros, no N x N matrix.
+        """
+        key = (g, round(s, 12))
+        plan = self._uniform.get(key)
+        if plan is None:
+            Ln = self._Lneg[g]  # -L, CSR
+            d = float(-Ln.diagonal().min()) if self.N > 1 else 0.0
+            mu = self.engine.mu
+            pieces = max(1, math.ceil(mu * s * d / UNIFORM_RATE))
+            r = mu * s / pieces
+            M = (Ln + sp.identity(self.N, format="csr") * d).tocsr()  # d I - L >= 0
+            plan = (M, r, pieces, _uniform_terms(r * d), math.exp(-r * d))
+            self._uniform[key] = plan
+        M, r, pieces, terms, scale = plan
+        n0, N = self.n0, self.N
+        T = np.ascontiguousarray(Wc.transpose(1, 0, 2)).reshape(N, -1)  # (N, n0 * copies)
+        for _ in range(pieces):
+            acc = T.copy()
+            term = T
+            for k in range(1, terms):
+                term = M @ term
+                term *= r / k
+                acc += term
+            T = acc
+            T *= scale
+        return np.ascontiguousarray(T.reshape(N, n0, -1).transpose(1, 0, 2))
 
     def _step_generator(self, Zo: Array, Z: Array) -> None:
         """Advance W from ``Zo`` into ``Z``, splitting at switching instants."""
@@ -706,7 +765,7 @@ class VectorPositiveConsensusEnv:
         graphs = self._graph
         uniform = graphs.min() == graphs.max()
         g = int(graphs[0])
-        if uniform and not eng.sparse:  # y and the neighbour terms in one product
+        if uniform and not eng.sparse and not self._sparse_graph:  # y and nb in one product
             np.matmul(self._CL[g], X, out=Z[sl["y"].start : sl["nb"].stop])
         elif eng.sparse:
             Y[...] = eng.C @ X
@@ -717,7 +776,9 @@ class VectorPositiveConsensusEnv:
             np.matmul(self._C0, Z[sl["w"]].reshape(self.n0, -1), out=Z[sl["c0w"]].reshape(l, -1))
         deg = Z[sl["deg"]]
         if uniform:
-            if eng.sparse:
+            if self._sparse_graph:
+                nb[...] = (self._Lneg[g] @ Y.reshape(N, l * E)).reshape(N * l, E)
+            elif eng.sparse:
                 np.matmul(self._Lneg[g], Y.reshape(N, l * E), out=nb.reshape(N, l * E))
             deg[...] = self._deg[:, g : g + 1]
         else:
@@ -725,7 +786,7 @@ class VectorPositiveConsensusEnv:
             nb3 = nb.reshape(N, l, E)
             for g in np.unique(graphs):
                 cols = np.flatnonzero(graphs == g)
-                part = np.matmul(self._Lneg[g], Yg[:, :, cols].reshape(N, -1))
+                part = self._Lneg[g] @ Yg[:, :, cols].reshape(N, -1)
                 nb3[:, :, cols] = part.reshape(N, l, len(cols))
             deg[...] = self._deg[:, graphs]
         Z[self._zero_row] = 0.0
@@ -814,17 +875,29 @@ class BatchedReferencePolicy:
     """
 
     def __init__(self, venv: Any, gains: Any = "designed", feedback: str | None = None) -> None:
-        from .control.policy import ReferencePolicy, observer_matrices
+        from .control.policy import FEEDBACKS, observer_matrices, resolve_design
         from .engine import block_diag
+        from .validation import check_choice
 
         if not isinstance(venv, VectorPositiveConsensusEnv):
             raise ValidationError(
                 f"BatchedReferencePolicy needs a vector_env; found {type(venv).__name__}"
             )
-        # The ParallelEnv policy checks the env and the design, and resolves the gains.
-        single = ReferencePolicy(venv.env, gains=gains, feedback=feedback)
-        self.design = single.design
-        self.feedback = single.feedback
+        # The checks of ReferencePolicy, with its messages, before a possibly slow design.
+        if venv.reference != "generator":
+            raise ValidationError(
+                "ReferencePolicy needs the generator state w_i in the observations; build the "
+                f"env with reference='generator' (found reference={venv.reference!r})"
+            )
+        fb = None if feedback is None else check_choice(feedback, "feedback", FEEDBACKS)
+        self.design = resolve_design(venv.scenario, gains, fb)
+        self.feedback = fb if fb is not None else self.design.feedback
+        if self.feedback == "state" and venv.observation != "state":
+            raise ValidationError(
+                "state feedback needs x_i in the observations; build the env with "
+                f"observation='state' (found observation={venv.observation!r}) or use "
+                "feedback='output'"
+            )
         self.venv = venv
         sc, eng = venv.scenario, venv.engine
         self.action_bound = float(venv.action_bound)
@@ -842,14 +915,25 @@ class BatchedReferencePolicy:
         self._K1 = block_diag([np.asarray(g.K1, dtype=float) for g in gains_], sparse)
         self._K2 = block_diag([np.asarray(g.K2, dtype=float) for g in gains_], sparse)
         self._n_xi = venv.S
+        self._C = None
         if self.feedback == "output":
             self._C = eng.C if venv.observation == "state" else None
+            seen: list[tuple[Any, Array, tuple[Array, Array, Array]]] = []
             phis, gus, gys = [], [], []
             for a, g in zip(sc.agents, gains_, strict=True):
-                Phi, Gam = observer_matrices(a.A, a.B, a.C, np.asarray(g.K3, dtype=float), venv.dt)
-                phis.append(Phi)
-                gus.append(Gam[:, : a.m])
-                gys.append(Gam[:, a.m :])
+                K3 = np.asarray(g.K3, dtype=float)
+                # Agents of one type with the same gains share their observer matrices.
+                mats = next(
+                    (m for b, K3b, m in seen if b.same_dynamics(a) and np.array_equal(K3b, K3)),
+                    None,
+                )
+                if mats is None:
+                    Phi, Gam = observer_matrices(a.A, a.B, a.C, K3, venv.dt)
+                    mats = (Phi, Gam[:, : a.m], Gam[:, a.m :])
+                    seen.append((a, K3, mats))
+                phis.append(mats[0])
+                gus.append(mats[1])
+                gys.append(mats[2])
             self._Phi = block_diag(phis, sparse)
             self._Gu = block_diag(gus, sparse)
             self._Gy = block_diag(gys, sparse)
