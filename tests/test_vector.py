@@ -305,3 +305,18 @@ def test_sb3_adapter_trains_ppo_and_concatenates_groups():
         sb3_vec_env([vector_env(1), vector_env(1, reference="none")])
     with pytest.raises(ValidationError, match=r"actions have shape \(3, 1\); expected \(24, 1\)"):
         venv.step_async(np.zeros((3, 1)))
+
+
+# --- the benchmark script ----------------------------------------------------------------------
+
+
+def test_bench_quick(tmp_path, capsys):
+    from posc_env import bench
+
+    out = tmp_path / "bench.json"
+    report = bench.main(["--quick", "--out", str(out)])
+    assert out.exists() and report["quick"]
+    benches = {r["bench"] for r in report["results"]}
+    assert {"parallel_env", "vector_env", "design", "pipeline", "memory"} <= benches
+    assert all(r["median"] > 0 for r in report["results"])
+    assert "vector_env" in capsys.readouterr().out

@@ -1,0 +1,450 @@
+"""Throughput benchmarks: ``python -m posc_env.bench [--quick] [--out results/bench.json]``.
+
+Measures, each as the median of several timed repeats (the spread is reported too):
+
+- ``parallel_env``: env steps/s of :func:`posc_env.parallel_env` on the paper scenario with
+  random actions and with zero actions, and, in the same run, of
+  ``mpe2.simple_spread_v3.parallel_env(N=8, max_cycles=3000)`` with random actions. Random
+  action dicts are sampled *before* the timed loop (a pool of 256, cycled), for both envs, so
+  the time measured is the env's, not the action sampler's. Episodes that end inside the loop
+  are reset inside it (3000-step episodes for both).
+- ``vector_env``: agent-steps/s (copies x agents x steps per second) of
+  :func:`posc_env.vector.vector_env` for num_envs in {1, 64, 1024} and N in {8, 100, 1000}
+  (the paper for N = 8, :func:`posc_env.random_scenario.random_scenario` otherwise), with
+  random actions (pre-sampled pool) and with the batched reference controller in the loop.
+- ``design``: seconds to generate a random scenario and to design its controller, N in
+  {8 (the paper), 100, 1000}; and the N = 1000 pipeline (scenario + design + a 1000-step
+  closed-loop rollout of one copy).
+- ``memory``: peak traced memory of a one-copy vector_env (build, reset, 10 steps) per agent.
+- ``ppo``: stable-baselines3 PPO agent-steps/s (rollouts and updates) through
+  :func:`posc_env.vector.sb3_vec_env` against :class:`posc_env.sb3.SharedPolicyVecEnv` over
+  ParallelEnvs, same hyperparameters (needs the ``rl`` extra; skipped without it).
+
+Progress goes to stderr; the table to stdout; everything to the JSON file (with the machine,
+library versions and the load average, which matters on a shared machine).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import time
+import tracemalloc
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import posc_env
+from posc_env.random_scenario import random_scenario
+from posc_env.scenarios import paper
+from posc_env.vector import BatchedReferencePolicy, vector_env
+
+POOL = 256
+
+
+def _log(msg: str) -> None:
+    print(f"[bench {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
+
+
+def _repeat(run: Callable[[], tuple[float, float]], repeats: int) -> dict[str, Any]:
+    """``run() -> (units, seconds)``; median, min and max of units/s over ``repeats`` runs."""
+    rates = []
+    for _ in range(repeats):
+        units, secs = run()
+        rates.append(units / secs)
+    return {
+        "median": statistics.median(rates),
+        "min": min(rates),
+        "max": max(rates),
+        "repeats": repeats,
+    }
+
+
+def _timed_steps(step: Callable[[int], None], budget: float, min_steps: int) -> tuple[int, float]:
+    """Call ``step(k)`` until ``budget`` seconds and ``min_steps`` steps have passed."""
+    k = 0
+    t0 = time.perf_counter()
+    while True:
+        step(k)
+        k += 1
+        if k >= min_steps and time.perf_counter() - t0 >= budget:
+            return k, time.perf_counter() - t0
+
+
+# --- ParallelEnv vs MPE2 --------------------------------------------------------------------------
+
+
+def _dict_env_rate(env: Any, actions: list[dict[str, Any]], budget: float) -> tuple[float, float]:
+    env.reset(seed=0)
+
+    def step(k: int) -> None:
+        env.step(actions[k % len(actions)])
+        if not env.agents:
+            env.reset()
+
+    return _timed_steps(step, budget, 50)
+
+
+def bench_parallel(budget: float, repeats: int) -> list[dict[str, Any]]:
+    out = []
+    env = posc_env.parallel_env()
+    for a in env.possible_agents:
+        env.action_space(a).seed(0)
+    rand = [{a: env.action_space(a).sample() for a in env.possible_agents} for _ in range(POOL)]
+    zero = [{a: np.zeros(env.action_space(a).shape, np.float32) for a in env.possible_agents}]
+    for label, pool in (("random actions", rand), ("zero actions", zero)):
+        _log(f"parallel_env paper, {label}")
+        r = _repeat(lambda pool=pool: _dict_env_rate(env, pool, budget), repeats)
+        out.append(
+            {"bench": "parallel_env", "config": f"paper N=8, {label}", "unit": "steps/s", **r}
+        )
+    try:
+        from mpe2 import simple_spread_v3
+    except ImportError:  # pragma: no cover - mpe2 is a dev dependency
+        _log("mpe2 not installed: skipped")
+        return out
+    mpe = simple_spread_v3.parallel_env(N=8, max_cycles=3000)
+    mpe.reset(seed=0)
+    for a in mpe.possible_agents:
+        mpe.action_space(a).seed(0)
+    pool = [{a: mpe.action_space(a).sample() for a in mpe.possible_agents} for _ in range(POOL)]
+    _log("mpe2 simple_spread_v3 N=8, random actions")
+    r = _repeat(lambda: _dict_env_rate(mpe, pool, budget), repeats)
+    out.append(
+        {
+            "bench": "parallel_env",
+            "config": "mpe2 simple_spread N=8, random actions",
+            "unit": "steps/s",
+            **r,
+        }
+    )
+    return out
+
+
+# --- vector_env -----------------------------------------------------------------------------------
+
+
+def _scenario(N: int) -> Any:
+    return paper() if N == 8 else random_scenario(N, seed=0)
+
+
+def bench_vector(
+    sizes: list[int], copies: list[int], budget: float, repeats: int, designs: dict[int, Any]
+) -> list[dict[str, Any]]:
+    out = []
+    for N in sizes:
+        sc = _scenario(N)
+        for E in copies:
+            venv = vector_env(E, scenario=sc, max_cycles=3000)
+            rng = np.random.default_rng(0)
+            b = venv.action_bound
+            n_pool = max(2, min(16, (64 << 20) // (E * N * venv.act_dim * 4)))
+            pool = [
+                rng.uniform(-b, b, size=(E, N, venv.act_dim)).astype(np.float32)
+                for _ in range(n_pool)
+            ]
+            units = E * N
+
+            def random_run(
+                venv: Any = venv, pool: list[Any] = pool, units: int = units
+            ) -> tuple[float, float]:
+                venv.reset(seed=0)
+                k, s = _timed_steps(lambda k: venv.step(pool[k % len(pool)]), budget, 3)
+                return k * units, s
+
+            _log(f"vector_env N={N} num_envs={E}, random actions")
+            r = _repeat(random_run, repeats)
+            out.append(
+                {
+                    "bench": "vector_env",
+                    "config": f"N={N} num_envs={E}, random actions",
+                    "unit": "agent-steps/s",
+                    "N": N,
+                    "num_envs": E,
+                    **r,
+                }
+            )
+            if N not in designs:
+                from posc_env.control import design
+
+                designs[N] = design(sc)
+            pol = BatchedReferencePolicy(venv, gains=designs[N])
+
+            def policy_run(
+                venv: Any = venv, pol: Any = pol, units: int = units
+            ) -> tuple[float, float]:
+                obs, _ = venv.reset(seed=0)
+                box: dict[str, Any] = {"obs": obs, "state": None, "start": None}
+
+                def step(k: int) -> None:
+                    a, box["state"] = pol.predict(box["obs"], box["state"], box["start"])
+                    box["obs"], _, term, trunc, _ = venv.step(a)
+                    box["start"] = (term | trunc).any(axis=1)
+
+                k, s = _timed_steps(step, budget, 3)
+                return k * units, s
+
+            _log(f"vector_env N={N} num_envs={E}, reference policy")
+            r = _repeat(policy_run, repeats)
+            out.append(
+                {
+                    "bench": "vector_env",
+                    "config": f"N={N} num_envs={E}, reference policy",
+                    "unit": "agent-steps/s",
+                    "N": N,
+                    "num_envs": E,
+                    **r,
+                }
+            )
+            del venv, pool, pol
+    return out
+
+
+# --- design time, the N = 1000 pipeline, memory ---------------------------------------------------
+
+
+def bench_design(sizes: list[int], repeats: int, designs: dict[int, Any]) -> list[dict[str, Any]]:
+    from posc_env.control import design
+
+    out = []
+    for N in sizes:
+        gen, des = [], []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            sc = _scenario(N)
+            t1 = time.perf_counter()
+            designs[N] = design(sc)
+            t2 = time.perf_counter()
+            gen.append(t1 - t0)
+            des.append(t2 - t1)
+        _log(f"design N={N}: {statistics.median(des):.3f} s")
+        label = "paper" if N == 8 else "random_scenario"
+        for what, xs in (("scenario", gen), ("design", des)):
+            out.append(
+                {
+                    "bench": "design",
+                    "config": f"N={N} ({label}), {what}",
+                    "unit": "s",
+                    "median": statistics.median(xs),
+                    "min": min(xs),
+                    "max": max(xs),
+                    "repeats": repeats,
+                }
+            )
+    return out
+
+
+def bench_pipeline(N: int, steps: int) -> list[dict[str, Any]]:
+    from posc_env.control import design
+
+    _log(f"pipeline N={N}: scenario + design + {steps}-step rollout")
+    t0 = time.perf_counter()
+    sc = random_scenario(N, seed=1)
+    d = design(sc)
+    venv = vector_env(1, scenario=sc, max_cycles=steps)
+    pol = BatchedReferencePolicy(venv, gains=d)
+    obs, _ = venv.reset(seed=0)
+    state = None
+    for _ in range(steps - 1):
+        a, state = pol.predict(obs, state)
+        obs, _, _, _, infos = venv.step(a)
+    total = time.perf_counter() - t0
+    return [
+        {
+            "bench": "pipeline",
+            "config": f"N={N}: scenario + design + {steps}-step rollout",
+            "unit": "s",
+            "median": total,
+            "min": total,
+            "max": total,
+            "repeats": 1,
+            "max_positivity_violation": float(infos["positivity_violation"].max()),
+        }
+    ]
+
+
+def bench_memory(sizes: list[int]) -> list[dict[str, Any]]:
+    out = []
+    for N in sizes:
+        sc = _scenario(N)
+        tracemalloc.start()
+        venv = vector_env(1, scenario=sc)
+        venv.reset(seed=0)
+        a = np.zeros((1, N, venv.act_dim))
+        for _ in range(10):
+            venv.step(a)
+        peak = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+        del venv
+        _log(f"memory N={N}: {peak / 2**20:.1f} MiB")
+        out.append(
+            {
+                "bench": "memory",
+                "config": f"N={N}, one copy: peak bytes per agent",
+                "unit": "B/agent",
+                "median": peak / N,
+                "min": peak / N,
+                "max": peak / N,
+                "repeats": 1,
+            }
+        )
+    return out
+
+
+# --- PPO ------------------------------------------------------------------------------------------
+
+
+def bench_ppo(copies: int, rollouts: int, repeats: int, n_steps: int) -> list[dict[str, Any]]:
+    try:
+        import torch
+        from stable_baselines3 import PPO
+
+        from posc_env.sb3 import SharedPolicyVecEnv
+        from posc_env.vector import sb3_vec_env
+    except ImportError:  # pragma: no cover - needs the rl extra
+        _log("stable-baselines3 not installed: PPO skipped")
+        return []
+    torch.set_num_threads(1)
+    makers = {
+        "sb3_vec_env (vector_env)": lambda: sb3_vec_env(vector_env(copies, max_cycles=3000)),
+        "SharedPolicyVecEnv (ParallelEnv)": lambda: SharedPolicyVecEnv(
+            [posc_env.parallel_env(max_cycles=3000) for _ in range(copies)]
+        ),
+    }
+    out = []
+    for label, make in makers.items():
+        venv = make()
+        venv.seed(0)
+        slots = venv.num_envs
+        total = rollouts * n_steps * slots
+
+        def run(venv: Any = venv, total: int = total, slots: int = slots) -> tuple[float, float]:
+            model = PPO(
+                "MlpPolicy",
+                venv,
+                n_steps=n_steps,
+                batch_size=min(256, n_steps * slots),
+                n_epochs=10,
+                seed=0,
+                device="cpu",
+            )
+            t0 = time.perf_counter()
+            model.learn(total_timesteps=total)
+            return total, time.perf_counter() - t0
+
+        _log(f"PPO through {label}: {copies} copies x 8 agents, {total} agent-steps")
+        r = _repeat(run, repeats)
+        out.append(
+            {
+                "bench": "ppo",
+                "config": f"{label}, {copies} copies x 8, n_steps={n_steps}",
+                "unit": "agent-steps/s",
+                **r,
+            }
+        )
+        venv.close()
+    return out
+
+
+# --- report ---------------------------------------------------------------------------------------
+
+
+def _fmt(x: float, unit: str) -> str:
+    if unit in ("s",):
+        return f"{x:.3f}"
+    if unit == "B/agent":
+        return f"{x / 1024:.1f} KiB"
+    return f"{x:.3g}"
+
+
+def table(rows: list[dict[str, Any]]) -> str:
+    head = f"{'benchmark':<13} {'configuration':<58} {'median':>10} {'min':>10} {'max':>10}  unit"
+    lines = [head, "-" * len(head)]
+    for r in rows:
+        u = r["unit"]
+        lines.append(
+            f"{r['bench']:<13} {r['config']:<58} {_fmt(r['median'], u):>10} "
+            f"{_fmt(r['min'], u):>10} {_fmt(r['max'], u):>10}  {u} (x{r['repeats']})"
+        )
+    return "\n".join(lines)
+
+
+def _machine() -> dict[str, Any]:
+    import scipy
+
+    def commit() -> str | None:
+        try:
+            return subprocess.run(
+                ["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True
+            ).stdout.strip()
+        except (OSError, subprocess.CalledProcessError):
+            return None
+
+    return {
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+        "processor": platform.processor(),
+        "cpu_count": os.cpu_count(),
+        "numpy": np.__version__,
+        "scipy": scipy.__version__,
+        "posc_env": posc_env.__version__,
+        "git_commit": commit(),
+        "OPENBLAS_CORETYPE": os.environ.get("OPENBLAS_CORETYPE"),
+    }
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    parser = argparse.ArgumentParser(
+        prog="python -m posc_env.bench", description=__doc__.split("\n")[0]
+    )
+    parser.add_argument("--quick", action="store_true", help="a fast smoke run (tiny sizes)")
+    parser.add_argument("--out", default="results/bench.json", help="JSON file to write")
+    parser.add_argument("--repeats", type=int, default=None, help="timed repeats (default 5)")
+    parser.add_argument("--no-ppo", action="store_true", help="skip the PPO comparison")
+    args = parser.parse_args(argv)
+    quick = args.quick
+    repeats = args.repeats or (1 if quick else 5)
+    budget = 0.05 if quick else 1.0
+    t_start = time.perf_counter()
+    load0 = os.getloadavg() if hasattr(os, "getloadavg") else None
+    designs: dict[int, Any] = {}
+    rows: list[dict[str, Any]] = []
+    rows += bench_parallel(budget, repeats)
+    sizes = [8, 20] if quick else [8, 100, 1000]
+    rows += bench_design(sizes, 1 if quick else 3, designs)
+    rows += bench_vector(sizes, [1, 4] if quick else [1, 64, 1024], budget, repeats, designs)
+    rows += bench_pipeline(50 if quick else 1000, 20 if quick else 1000)
+    rows += bench_memory([20, 40] if quick else [100, 1000])
+    if not args.no_ppo:
+        rows += bench_ppo(
+            1 if quick else 16, 1 if quick else 2, 1 if quick else 3, 16 if quick else 128
+        )
+    report = {
+        "quick": quick,
+        "seconds": time.perf_counter() - t_start,
+        "loadavg_start": load0,
+        "loadavg_end": os.getloadavg() if hasattr(os, "getloadavg") else None,
+        "machine": _machine(),
+        "notes": (
+            "Medians of timed repeats; random actions are pre-sampled outside the timed loops "
+            "for posc_env and mpe2 alike. Shared machine: see the load averages."
+        ),
+        "results": rows,
+    }
+    print(table(rows))
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(report, indent=2) + "\n")
+    _log(f"wrote {out} ({report['seconds']:.0f} s)")
+    return report
+
+
+if __name__ == "__main__":
+    main()
