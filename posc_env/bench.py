@@ -20,8 +20,11 @@ Measures, each as the median of several timed repeats (the spread is reported to
   :func:`posc_env.vector.sb3_vec_env` against :class:`posc_env.sb3.SharedPolicyVecEnv` over
   ParallelEnvs, same hyperparameters (needs the ``rl`` extra; skipped without it).
 
-Progress goes to stderr; the table to stdout; everything to the JSON file (with the machine,
-library versions and the load average, which matters on a shared machine).
+BLAS runs single-threaded unless ``--blas-threads`` says otherwise (the script re-executes
+itself with ``OPENBLAS_NUM_THREADS``): the products are small, and on a 2-core shared machine
+BLAS threads made N = 100 up to 9x slower. Progress goes to stderr, the table to stdout,
+everything to the JSON file (with the machine, library versions and the load average, which
+matters on a shared machine).
 """
 
 from __future__ import annotations
@@ -397,6 +400,7 @@ def _machine() -> dict[str, Any]:
         "posc_env": posc_env.__version__,
         "git_commit": commit(),
         "OPENBLAS_CORETYPE": os.environ.get("OPENBLAS_CORETYPE"),
+        "OPENBLAS_NUM_THREADS": os.environ.get("OPENBLAS_NUM_THREADS"),
     }
 
 
@@ -408,6 +412,11 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--out", default="results/bench.json", help="JSON file to write")
     parser.add_argument("--repeats", type=int, default=None, help="timed repeats (default 5)")
     parser.add_argument("--no-ppo", action="store_true", help="skip the PPO comparison")
+    parser.add_argument(
+        "--blas-threads",
+        default="1",
+        help="BLAS threads for the run ('default': leave the library's choice); default 1",
+    )
     args = parser.parse_args(argv)
     quick = args.quick
     repeats = args.repeats or (1 if quick else 5)
@@ -446,5 +455,21 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     return report
 
 
+def _single_threaded_blas(argv: list[str]) -> None:
+    """Re-run under one BLAS thread unless ``--blas-threads`` says otherwise.
+
+    vector_env's products are small; on a small or shared machine BLAS threads cost more than
+    they give (up to 9x slower at N = 100 here). The variable must be set before numpy loads.
+    """
+    n = "1"
+    if "--blas-threads" in argv:
+        n = argv[argv.index("--blas-threads") + 1]
+    if n == "default" or os.environ.get("OPENBLAS_NUM_THREADS") == n:
+        return
+    env = dict(os.environ, OPENBLAS_NUM_THREADS=n, OMP_NUM_THREADS=n, MKL_NUM_THREADS=n)
+    os.execve(sys.executable, [sys.executable, "-m", "posc_env.bench", *argv], env)
+
+
 if __name__ == "__main__":
+    _single_threaded_blas(sys.argv[1:])
     main()

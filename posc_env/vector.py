@@ -230,6 +230,8 @@ class VectorPositiveConsensusEnv:
         self._zero_eq.setflags(write=False)
         self._false_en = np.zeros((E, N), dtype=bool)
         self._false_en.setflags(write=False)
+        self._no_dead = np.zeros(E, dtype=bool)
+        self._no_dead.setflags(write=False)
         self._noclip = np.zeros((N, E), dtype=bool)
         self._noclip.setflags(write=False)
         self._np_randoms: list[np.random.Generator | None] = [None] * E
@@ -245,7 +247,7 @@ class VectorPositiveConsensusEnv:
         ``Z`` (rows, E) holds, for every copy, the stacked state ``x``, the input ``u`` that
         drives the next step, the generator ``W`` (rows ``(j, i)``: component j of agent i),
         and what the observations need: ``y``, ``C0 w_i``, the neighbourhood terms, the degrees
-        and a zero and a one row. Every observation entry is one row of ``Z``.
+        and a zero row. Every observation entry is one row of ``Z``.
         """
         env, eng = self.env, self.engine
         N, n0, l, S, M = self.N, self.n0, self.l, self.S, self.M
@@ -254,7 +256,7 @@ class VectorPositiveConsensusEnv:
         sizes = [("u", M), ("x", S)]  # adjacent: one product [Ad, Bd] @ [u; x]
         if self._gen:
             sizes += [("w", n0 * N), ("c0w", l * N)]
-        sizes += [("y", N * l), ("nb", N * l), ("deg", N), ("zero", 1), ("one", 1)]
+        sizes += [("y", N * l), ("nb", N * l), ("deg", N), ("zero", 1)]
         for key, size in sizes:
             blocks[key] = (r, size)
             r += size
@@ -262,7 +264,7 @@ class VectorPositiveConsensusEnv:
         self._sl = {k: slice(a, a + b) for k, (a, b) in blocks.items()}
         self._n_rows = r
         zero = blocks["zero"][0]
-        self._zero_row, self._one_row = zero, blocks["one"][0]
+        self._zero_row = zero
         sizes_obs = [env.observation_space(a).shape[0] for a in self.possible_agents]
         self.obs_dim = D = int(max(sizes_obs))
         gidx = np.full((N, D), zero, dtype=np.intp)
@@ -497,12 +499,17 @@ class VectorPositiveConsensusEnv:
         self._Z = Z
         obs, infos, rewards, dead = self._observe()
         E, N = self.num_envs, self.N
-        if self._sync is not None:
-            trunc = np.full(E, self._sync >= self.max_cycles) & ~dead
+        if self._sync is not None and dead is self._no_dead:  # the common step: no arrays
+            any_done = self._sync >= self.max_cycles
+            trunc = np.full(E, any_done)
+            done = trunc
         else:
-            trunc = (self._k >= self.max_cycles) & ~dead
-        done = dead | trunc
-        any_done = bool(done.any())
+            if self._sync is not None:
+                trunc = np.full(E, self._sync >= self.max_cycles) & ~dead
+            else:
+                trunc = (self._k >= self.max_cycles) & ~dead
+            done = dead | trunc
+            any_done = bool(done.any())
         if any_done:
             terms = np.repeat(dead[:, None], N, axis=1)
             truncs = np.repeat(trunc[:, None], N, axis=1)
@@ -763,7 +770,10 @@ class VectorPositiveConsensusEnv:
         Y = Z[sl["y"]]
         nb = Z[sl["nb"]]
         graphs = self._graph
-        uniform = graphs.min() == graphs.max()
+        # Copies in step with one deterministic schedule share their graph.
+        uniform = (self._sync is not None and self._shared_schedule) or (
+            graphs.min() == graphs.max()
+        )
         g = int(graphs[0])
         if uniform and not eng.sparse and not self._sparse_graph:  # y and nb in one product
             np.matmul(self._CL[g], X, out=Z[sl["y"].start : sl["nb"].stop])
@@ -790,7 +800,6 @@ class VectorPositiveConsensusEnv:
                 nb3[:, :, cols] = part.reshape(N, l, len(cols))
             deg[...] = self._deg[:, graphs]
         Z[self._zero_row] = 0.0
-        Z[self._one_row] = 1.0
         obs = Z[self.M :].astype(np.float32)[self._gidx].T.reshape(E, N, self.obs_dim)
         err = Y.reshape(N, l, E) - y0[None]
         if l == 1:
@@ -799,7 +808,7 @@ class VectorPositiveConsensusEnv:
             r = (err * err).sum(axis=1)
         if X.min() >= 0.0:
             viol = self._zero_ne
-            dead = np.zeros(E, dtype=bool)
+            dead = self._no_dead
         else:
             viol = X[self._viol_rows.ravel()].reshape(self._viol_shape).min(axis=0)
             np.negative(viol, out=viol)
@@ -807,7 +816,7 @@ class VectorPositiveConsensusEnv:
             if self.positivity == "terminate":
                 dead = (viol > self.positivity_tol).any(axis=0)
             else:
-                dead = np.zeros(E, dtype=bool)
+                dead = self._no_dead
             v2 = viol * viol
             v2 *= self.positivity_weight
             r += v2
