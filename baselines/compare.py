@@ -472,6 +472,21 @@ def run(args: Args) -> dict[str, Any]:
         "",
         per_seed_table(rows),
     ]
+    md += [
+        "#### Checkpoints",
+        "",
+        "| checkpoint | command | agent-steps | wall time [s] | steps/s | commit |",
+        "|---|---|---:|---:|---:|---|",
+    ]
+    for name, c in checkpoints.items():
+        git = c.get("git") or {}
+        commit = (git.get("commit") or "?")[:10] + (" (dirty)" if git.get("dirty") else "")
+        md.append(
+            f"| {name} | `{c.get('command')}` | {c.get('total_timesteps')} | "
+            f"{c.get('wall_time_s')} | {c.get('fps')} | {commit} |"
+        )
+    t_ev = time.perf_counter() - t_eval
+    md += ["", f"Compare wall time: {wall:.0f} s (evaluation and plots {t_ev:.0f} s)."]
     md += [f"Note: {n}" for n in notes]
     (out / "benchmark.md").write_text("\n".join(md) + "\n")
     result = {
