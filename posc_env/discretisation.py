@@ -117,12 +117,15 @@ def quadrature_kernels(
     return s, mats
 
 
-def consensus_exponential(laplacian: Array, mu: float, h: float) -> Array:
+def consensus_exponential(
+    laplacian: Array, mu: float, h: float, eig: tuple[Array, Array] | None = None
+) -> Array:
     """``e^{-mu L h}`` for a symmetric Laplacian, by its eigendecomposition (nonnegative).
 
     The generator ``W' = W A0^T - mu L W`` (rows ``w_i^T``) has the exact solution
     ``W(t + h) = e^{-mu L h} W(t) e^{A0^T h}`` because ``I (x) A0`` and ``L (x) I`` commute.
+    ``eig`` is ``np.linalg.eigh(laplacian)`` when the caller has it already.
     """
-    lam, V = np.linalg.eigh(laplacian)
+    lam, V = np.linalg.eigh(laplacian) if eig is None else eig
     E = (V * np.exp(-mu * h * lam)) @ V.T
     return clip_roundoff(E, "e^{-mu L h}")

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections import OrderedDict
 from typing import Any
 
 import numpy as np
@@ -30,8 +31,28 @@ from .validation import Array
 SPARSE_ABOVE = 256
 
 
-def _key(h: float) -> float:
-    return round(h, 12)
+#: Entries kept per cache of discrete matrices.
+CACHE_SIZE = 32
+
+
+class LRU(OrderedDict):
+    """A dict that keeps its ``limit`` most recently used entries."""
+
+    def __init__(self, limit: int) -> None:
+        super().__init__()
+        self.limit = limit
+
+    def get(self, key: Any, default: Any = None) -> Any:
+        value = super().get(key, default)
+        if value is not default:
+            self.move_to_end(key)
+        return value
+
+    def put(self, key: Any, value: Any) -> Any:
+        self[key] = value
+        if len(self) > self.limit:
+            self.popitem(last=False)
+        return value
 
 
 def block_diag(mats: list[Array], sparse: bool) -> Any:
@@ -78,20 +99,22 @@ class Engine:
         for k, group in enumerate(scenario.agent_types()):
             self._type_of[group] = k
         self._types = [agents[g[0]] for g in scenario.agent_types()]
-        self._agent_cache: dict[float, tuple[Any, ...]] = {}
-        self._gen_cache: dict[tuple[int, float], Array] = {}
-        self._pat_cache: dict[float, Array] = {}
-        # Exact-float memos of the piece lengths met so far (the step dt above all), so the hot
-        # path skips the rounding of the keyed caches.
-        self._fast: dict[float, tuple[Any, ...]] = {}
-        self._gen_fast: dict[tuple[int, float], tuple[Array, Array]] = {}
+        # Bounded caches keyed by the exact piece length: the step dt stays hot, odd pieces
+        # (switching instants or disturbance kinks inside a step) come and go.
+        self._agent_cache: LRU = LRU(CACHE_SIZE)
+        self._gen_cache: LRU = LRU(CACHE_SIZE)
+        self._pat_cache: LRU = LRU(CACHE_SIZE)
+        self._eig: list[tuple[Array, Array] | None] = [None] * len(self.laplacians)
 
     # --- cached discrete matrices -------------------------------------------------------------
 
     def agent_matrices(self, h: float) -> tuple[Any, ...]:
-        """``(Ad, Bd, J0, Jc, Js)`` or ``(Ad, Bd, offsets, weights)`` of the stacked agents."""
-        key = _key(h)
-        hit = self._agent_cache.get(key)
+        """Stacked discrete matrices for a piece of length ``h``.
+
+        ``(Ad, Bd, None)`` without disturbance, ``(Ad, Bd, [J0 | Jc | Js])`` for a closed-form
+        disturbance, ``(Ad, Bd, offsets, weights)`` for quadrature.
+        """
+        hit = self._agent_cache.get(h)
         if hit is not None:
             return hit
         dist = self.disturbance
@@ -111,35 +134,39 @@ class Engine:
         if dist.is_zero:
             out: tuple[Any, ...] = (*stacked, None)
         elif dist.exact:
-            out = (
-                *stacked,
-                *(np.vstack([per_type[k][j] for k in self._type_of]) for j in range(2, 5)),
+            # [J0 | Jc | Js] side by side: one product with [alpha; s b + c g; c b - s g].
+            kernels = np.hstack(
+                [np.vstack([per_type[k][j] for k in self._type_of]) for j in range(2, 5)]
             )
+            out = (*stacked, kernels)
         else:
             offsets = per_type[0][2]
             weights = np.concatenate([per_type[k][3] for k in self._type_of], axis=1)
             out = (*stacked, offsets, weights)
-        self._agent_cache[key] = out
-        self._fast[h] = out
+        self._agent_cache.put(h, out)
         return out
 
     def pattern_matrix(self, h: float) -> Array:
         """``e^{A0 h}`` (nonnegative)."""
-        key = _key(h)
-        E = self._pat_cache.get(key)
+        E = self._pat_cache.get(h)
         if E is None:
-            E = zoh(self.A0, np.zeros((self.A0.shape[0], 0)), h)[0]
-            self._pat_cache[key] = E
+            E = self._pat_cache.put(h, zoh(self.A0, np.zeros((self.A0.shape[0], 0)), h)[0])
         return E
 
     def generator_matrix(self, graph: int, h: float) -> Array:
         """``e^{-mu L_graph h}`` (nonnegative)."""
-        key = (graph, _key(h))
-        E = self._gen_cache.get(key)
-        if E is None:
-            E = consensus_exponential(self.laplacians[graph], self.mu, h)
-            self._gen_cache[key] = E
-        return E
+        return self._generator_piece(graph, h)[0]
+
+    def _generator_piece(self, graph: int, h: float) -> tuple[Array, Array]:
+        """``(e^{-mu L_graph h}, (e^{A0 h})^T)``: ``W <- E W E0T`` over one piece."""
+        key = (graph, h)
+        pair = self._gen_cache.get(key)
+        if pair is None:
+            if self._eig[graph] is None:
+                self._eig[graph] = np.linalg.eigh(self.laplacians[graph])
+            E = consensus_exponential(self.laplacians[graph], self.mu, h, self._eig[graph])
+            pair = self._gen_cache.put(key, (E, self.pattern_matrix(h).T))
+        return pair
 
     # --- stepping -----------------------------------------------------------------------------
 
@@ -147,42 +174,40 @@ class Engine:
         """Advance the stacked agent state over ``[t, t + h]`` with ``u`` held constant."""
         dist = self.disturbance
         if dist.is_zero:  # fast path: one piece, no disturbance term
-            mats = self._fast.get(h) or self.agent_matrices(h)
+            mats = self.agent_matrices(h)
             return mats[0] @ x + mats[1] @ u
         edges = [t, *dist.breakpoints(t, t + h), t + h]
         for a, b in itertools.pairwise(edges):
             if b - a <= TIME_TOL * max(1.0, abs(b)):
                 continue
-            mats = self._fast.get(b - a) or self.agent_matrices(b - a)
-            x = mats[0] @ x + mats[1] @ u
-            if dist.exact:
-                J0, Jc, Js = mats[2:]
-                alpha, beta, gamma = dist.coefficients(a, b)
-                s, c = math.sin(dist.omega * a), math.cos(dist.omega * a)
-                x = x + J0 @ alpha + Jc @ (s * beta + c * gamma) + Js @ (c * beta - s * gamma)
-            else:
-                offsets, weights = mats[2:]
-                for k, sk in enumerate(offsets):
-                    x = x + weights[k] @ dist(a + sk)
+            mats = self.agent_matrices(b - a)
+            x = mats[0] @ x + mats[1] @ u + self.disturbance_effect(a, b, mats)
         return x
+
+    def disturbance_effect(self, a: float, b: float, mats: tuple[Any, ...]) -> Array:
+        """``∫_a^b e^{A(b-s)} D d(s) ds`` of the stacked agents over a breakpoint-free piece.
+
+        ``mats`` is :meth:`agent_matrices` of ``b - a``. Exact for closed-form disturbances,
+        Gauss--Legendre quadrature for callables.
+        """
+        dist = self.disturbance
+        if dist.exact:
+            alpha, beta, gamma = dist.coefficients(a, b)
+            s, c = math.sin(dist.omega * a), math.cos(dist.omega * a)
+            return mats[2] @ np.concatenate((alpha, s * beta + c * gamma, c * beta - s * gamma))
+        offsets, weights = mats[2:]
+        return sum(weights[k] @ dist(a + sk) for k, sk in enumerate(offsets))
 
     def step_generator(self, W: Array, t: float, h: float, schedule: Schedule) -> Array:
         """Advance the generator rows over ``[t, t + h]``, splitting at switching instants."""
         end = t + h
         tol = TIME_TOL * max(1.0, abs(end))
-        if schedule.next_switch(t) >= end - tol:  # fast path: no switch inside the step
-            E = self._gen_fast.get((schedule.graph_at(t), h))
-            if E is not None:
-                return E[0] @ W @ E[1]
         a = t
-        while end - a > TIME_TOL * max(1.0, abs(end)):
+        while end - a > tol:
             nxt = schedule.next_switch(a)
-            b = end if nxt >= end - TIME_TOL * max(1.0, abs(end)) else nxt
-            g = schedule.graph_at(a)
-            pair = (self.generator_matrix(g, b - a), self.pattern_matrix(b - a).T)
-            if a == t and b == end:
-                self._gen_fast[(g, h)] = pair
-            W = pair[0] @ W @ pair[1]
+            b = end if nxt >= end - tol else nxt
+            E, E0T = self._generator_piece(schedule.graph_at(a), b - a)
+            W = E @ W @ E0T
             a = b
         return W
 

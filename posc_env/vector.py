@@ -586,7 +586,7 @@ class VectorPositiveConsensusEnv:
             t = kv * h
             cuts = dist.breakpoints(t, t + h)
             if not cuts:
-                v = self._disturbance_term(t, t + h, self._mats)
+                v = self.engine.disturbance_effect(t, t + h, self._mats)
                 if cols is None:
                     X += v[:, None]
                 else:
@@ -602,21 +602,8 @@ class VectorPositiveConsensusEnv:
                     continue
                 mats = self.engine.agent_matrices(b - a)
                 x = mats[0] @ x + mats[1] @ u
-                x += self._disturbance_term(a, b, mats)[:, None]
+                x += self.engine.disturbance_effect(a, b, mats)[:, None]
             X[:, sel] = x
-
-    def _disturbance_term(self, a: float, b: float, mats: tuple[Any, ...]) -> Array:
-        dist = self.disturbance
-        if dist.exact:
-            J0, Jc, Js = mats[2:]
-            alpha, beta, gamma = dist.coefficients(a, b)
-            s, c = math.sin(dist.omega * a), math.cos(dist.omega * a)
-            return J0 @ alpha + Jc @ (s * beta + c * gamma) + Js @ (c * beta - s * gamma)
-        offsets, weights = mats[2:]
-        v = np.zeros(self.S)
-        for k, sk in enumerate(offsets):
-            v = v + weights[k] @ dist(a + sk)
-        return v
 
     def _pieces(self, sched: Any, t: float) -> list[tuple[int, float]]:
         """The (graph, length) pieces of [t, t + dt], as Engine.step_generator splits them."""
