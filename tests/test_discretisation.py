@@ -115,7 +115,8 @@ def test_paper_discrete_matrices_are_nonnegative():
     sc = scenarios.paper("abs_sin")
     eng = Engine(sc, sc.disturbance)
     for h in (0.01, 0.1, 1.0, 10.0):
-        Ad, Bd, J0, _Jc, _Js = eng.agent_matrices(h)
+        Ad, Bd, kernels = eng.agent_matrices(h)
+        J0 = kernels[:, :1]  # [J0 | Jc | Js] with q = 1
         assert Ad.min() >= 0 and Bd.min() >= 0 and J0.min() >= 0
         assert eng.pattern_matrix(h).min() >= 0
         for g in range(2):
