@@ -93,7 +93,7 @@ class Renderer:
                 for line, name in zip(lines, names, strict=True):
                     line.set_label(name.replace("agent_", "y_"))
             ax.plot(t, y0, "k--", lw=1.5, label="y0(t)")
-            ax.legend(loc="upper left", fontsize=7, ncol=3)
+            ax.legend(loc="lower right", fontsize=7, ncol=3)
             ax.set_title(f"outputs y_i (first component), t = {t[-1]:.2f} s", fontsize=10)
         ax.set_xlabel("t [s]")
         self.fig.canvas.draw()
