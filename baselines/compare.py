@@ -12,7 +12,7 @@ Episode k of every policy starts from the env's seed ``eval_seed + k``: the same
 and switching schedule for every policy, run twice -- with ``d = 0`` and with
 ``d = |sin(0.01 t)|`` -- so the pair gives the empirical L2 gain
 ``sqrt(∫||e_d - e_0||^2 / ∫||d||^2)`` (worst agent; see :func:`posc_env.metrics.l2_gain`).
-All runs use the benchmark env :data:`train.common.BENCH_ENV` (dt = 0.5 s, 200 steps).
+All runs use the benchmark env :data:`train.common.BENCH_ENV` (dt = 0.4 s, 250 steps).
 
 Writes ``benchmark.md``, ``benchmark.csv``, ``benchmark.json``, ``learning_curves.png`` and
 ``trajectories.png`` to ``--out`` and prints the tables. Means carry 95% percentile-bootstrap

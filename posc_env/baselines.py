@@ -23,10 +23,10 @@ from .validation import Array, check_positive_scalar
 
 __all__ = ["CONSENSUS_GAIN", "ConsensusPolicy", "ZeroPolicy"]
 
-#: Default gain of :class:`ConsensusPolicy`. At the benchmark's dt = 0.5 s, 20 episodes of
-#: k in {0.05, 0.1, 0.2, 0.3, 0.5} (d = 0) end with output disagreements 0.55, 0.12, 0.026,
+#: Default gain of :class:`ConsensusPolicy`. At the benchmark's dt = 0.4 s, 20 episodes of
+#: k in {0.05, 0.1, 0.2, 0.3, 0.5} (d = 0) end with output disagreements 0.53, 0.12, 0.025,
 #: 0.012, 0.005 and all keep x >= 0; the error to y0, which this law does not target, grows
-#: slowly with k (∫||e||^2 1.60e5 -> 1.73e5). 0.2 is where more gain stops buying much agreement.
+#: slowly with k (∫||e||^2 1.61e5 -> 1.73e5). 0.2 is where more gain stops buying much agreement.
 CONSENSUS_GAIN = 0.2
 
 

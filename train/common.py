@@ -1,10 +1,13 @@
 """What train.ppo and train.sac share: the benchmark env, argument parsing, seeding, saving.
 
 The RL-friendly benchmark config (:data:`BENCH_ENV`) is the paper's scenario sampled every
-``dt = 0.5`` s for ``max_cycles = 200`` steps (100 s): long enough for the reference controller
-to settle (its error decays within ~20 s), short enough that a return spans few enough steps
-for ``gamma = 0.99`` to see the whole transient. ``baselines.compare`` evaluates every policy
-on exactly this config.
+``dt = 0.4`` s for ``max_cycles = 250`` steps (100 s): long enough for the reference controller
+to settle (its error decays within ~20 s), coarse enough that an episode has few steps for
+``gamma = 0.95``. Why 0.4 and not 0.5: the certificates are for the continuous-time loop; held
+over a sample, the designed gains (``K1 = -2.10`` on agents 5, 6, 8) give ``1 + dt K1 < 0`` at
+dt = 0.5 and the output-feedback loop then drives ``x_8`` to -0.45 in 5 of 20 episodes; at
+dt = 0.4 (``1 + dt K1 = 0.16``) and below no reference variant leaves the positive orthant.
+``baselines.compare`` evaluates every policy on exactly this config.
 """
 
 from __future__ import annotations
@@ -30,8 +33,8 @@ import posc_env
 #: The env every benchmark policy is trained and evaluated on (disturbance chosen per run).
 BENCH_ENV: dict[str, Any] = {
     "scenario": "paper",
-    "dt": 0.5,
-    "max_cycles": 200,
+    "dt": 0.4,
+    "max_cycles": 250,
     "observation": "state",
     "reference": "generator",
     "positivity": "monitor",

@@ -29,9 +29,9 @@ class Args:
     scenario: str = "paper"
     """scenario name (posc_env.parallel_env(scenario=...))"""
     dt: float = common.BENCH_ENV["dt"]
-    """sampling period of the env in seconds (0.5 s: the RL-friendly benchmark config)"""
+    """sampling period of the env in seconds (0.4 s: the RL-friendly benchmark config)"""
     max_cycles: int = common.BENCH_ENV["max_cycles"]
-    """episode length in steps (200 steps of 0.5 s = 100 s)"""
+    """episode length in steps (250 steps of 0.4 s = 100 s)"""
     observation: str = common.BENCH_ENV["observation"]
     """what an agent observes of itself: 'state' (x_i) or 'output' (y_i)"""
     reference: str = common.BENCH_ENV["reference"]
@@ -63,7 +63,7 @@ class Args:
     n_epochs: int = 10
     """epochs over each rollout"""
     gamma: float = 0.95
-    """discount factor (horizon ~20 steps = 10 s, the time scale of the tracking transient)"""
+    """discount factor (horizon ~20 steps = 8 s, the time scale of the tracking transient)"""
     gae_lambda: float = 0.95
     """GAE lambda"""
     clip_range: float = 0.2
