@@ -372,7 +372,8 @@ def plot_learning_curves(ckpt_root: Path, seeds: int, rows: list[dict], path: Pa
                 ax.plot(x, y, lw=1.2, label=f"seed {s}")
         if ref:
             level = -np.mean([r["ise"] for r in ref]) / n_agents
-            ax.axhline(level, color="k", ls="--", lw=1, label="reference (−∫‖e‖²/N)")
+            label = "reference, output fb, designed: −∫‖e‖²/N"
+            ax.axhline(level, color="k", ls="--", lw=1, label=label)
         ax.set_yscale("symlog", linthresh=10.0)
         ax.set_title(f"{algo.upper()}: mean per-agent episode return")
         ax.set_xlabel("agent-steps")
