@@ -14,8 +14,25 @@ preset                signal                                      spec
                                                                   "frequency": w}``
 ``"step"``            ``d = before`` for ``t < time``,             ``{"kind": "step",
                       ``value`` after                             "time", "value", "before"}``
+``"pulse"``           ``d = level`` on ``[start + k period,       ``{"kind": "pulse",
+                      start + k period + width)``, ``k = 0, 1,    "level", "width", "period",
+                      ..., count - 1`` (all k when ``count`` is   "start", "count"}``
+                      None), else 0; or on each listed interval   ``{"kind": "pulse",
+                      ``[a, b)``                                  "level", "intervals":
+                                                                  [[a, b], ...]}``
+``"noise"``           piecewise constant: on ``[k hold,           ``{"kind": "noise",
+                      (k+1) hold)`` the components are            "bound", "hold", "seed"}``
+                      independent uniform draws in ``[0, bound]``
 callable              ``d = f(t)``, checked for shape and sign    (Python only)
 ====================  ==========================================  ==========================
+
+Bounded noise is a *fixed signal given its seed*: its samples come from
+``np.random.default_rng(seed)`` owned by the disturbance (drawn in blocks, in order, so the value
+on hold interval k depends only on ``seed`` and k, never on the order of queries). It does not
+draw from the env's generator ``env.np_random``: every episode, every policy and both halves of
+a paired (disturbed / undisturbed) rollout see the same realisation, and the spec
+``{"kind": "noise", ..., "seed": s}`` round-trips through ``to_dict``/``from_dict``. Use another
+``seed`` for another realisation.
 """
 
 from __future__ import annotations
@@ -159,6 +176,180 @@ class Step(Disturbance):
         }
 
 
+class Pulse(Disturbance):
+    """Rectangular pulses of height ``level``: periodic, or on a list of intervals.
+
+    Parameters
+    ----------
+    q : int
+    level : float or (q,) array_like
+        Nonnegative height of every pulse.
+    width, period : float, optional
+        Periodic pulses ``[start + k period, start + k period + width)``, ``0 < width <= period``.
+    start : float
+        Time of the first pulse (>= 0).
+    count : int, optional
+        Number of periodic pulses (None: infinitely many).
+    intervals : sequence of (a, b), optional
+        Explicit pulses ``[a, b)``, ``0 <= a < b``, sorted and disjoint; excludes
+        ``width``/``period``/``count``.
+    """
+
+    def __init__(
+        self,
+        q: int,
+        level: Any = 1.0,
+        width: Any = None,
+        period: Any = None,
+        start: Any = 0.0,
+        count: Any = None,
+        intervals: Any = None,
+        where: str = "disturbance",
+    ) -> None:
+        self.q = q
+        self.level = _level(level, "level", q, where)
+        self._zero = np.zeros(q)
+        self.start = check_positive_scalar(start, "start", where, allow_zero=True)
+        if intervals is not None:
+            if width is not None or period is not None or count is not None:
+                raise ValidationError(
+                    f"{where}: give either 'intervals' or 'width'/'period'/'count', not both"
+                )
+            self.intervals = _intervals(intervals, where)
+            self.width = self.period = self.count = None
+            return
+        self.intervals = None
+        if width is None:
+            raise ValidationError(f"{where}: a pulse needs 'width' (and 'period') or 'intervals'")
+        self.width = check_positive_scalar(width, "width", where)
+        self.period = math.inf if period is None else check_positive_scalar(period, "period", where)
+        if self.width > self.period:
+            raise ValidationError(
+                f"{where}: width = {self.width:g} must not exceed period = {self.period:g}"
+            )
+        if count is None:
+            self.count = None
+        elif isinstance(count, bool) or not isinstance(count, (int, np.integer)) or count < 1:
+            raise ValidationError(f"{where}: count must be a positive integer; found {count!r}")
+        else:
+            self.count = int(count)
+        if period is None and count is None:
+            self.count = 1
+
+    def _edges(self, t0: float, t1: float) -> list[float]:
+        if self.intervals is not None:
+            return [e for ab in self.intervals for e in ab if t0 < e < t1]
+        p, s, w = self.period, self.start, self.width
+        k_last = math.inf if self.count is None else self.count - 1
+        k = 0 if not math.isfinite(p) else max(0, math.floor((t0 - s) / p) - 1)
+        out = []
+        while k <= k_last:
+            a = s + k * p if math.isfinite(p) else s
+            if a >= t1:
+                break
+            for e in (a, a + w):
+                if t0 < e < t1:
+                    out.append(e)
+            if not math.isfinite(p):
+                break
+            k += 1
+        return out
+
+    def _on(self, t: float) -> bool:
+        if self.intervals is not None:
+            return any(a <= t < b for a, b in self.intervals)
+        if t < self.start:
+            return False
+        p = self.period
+        k = 0 if not math.isfinite(p) else math.floor((t - self.start) / p)
+        if self.count is not None and k >= self.count:
+            return False
+        return t - (self.start + (k * p if math.isfinite(p) else 0.0)) < self.width
+
+    def breakpoints(self, t0: float, t1: float) -> list[float]:
+        return self._edges(t0, t1)
+
+    def coefficients(self, t0: float, t1: float) -> Coefficients:
+        level = self.level if self._on(0.5 * (t0 + t1)) else self._zero
+        return level, self._zero, self._zero
+
+    def __call__(self, t: float) -> Array:
+        return (self.level if self._on(t) else self._zero).copy()
+
+    def spec(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"kind": "pulse", "level": self.level.tolist()}
+        if self.intervals is not None:
+            out["intervals"] = [list(ab) for ab in self.intervals]
+            return out
+        out.update(width=self.width, start=self.start)
+        if math.isfinite(self.period):
+            out["period"] = self.period
+        if self.count is not None:
+            out["count"] = self.count
+        return out
+
+
+class Noise(Disturbance):
+    """Bounded piecewise-constant noise: on ``[k hold, (k+1) hold)`` each component is an
+    independent uniform draw in ``[0, bound]`` from ``np.random.default_rng(seed)`` (see the
+    module docstring for why the disturbance owns this generator).
+
+    Parameters
+    ----------
+    q : int
+    bound : float or (q,) array_like
+        Nonnegative upper bound per component.
+    hold : float
+        Hold time (> 0).
+    seed : int
+        Seed of the realisation (>= 0).
+    """
+
+    BLOCK = 1024
+
+    def __init__(
+        self, q: int, bound: Any = 1.0, hold: Any = 1.0, seed: Any = 0, where: str = "disturbance"
+    ) -> None:
+        self.q = q
+        self.bound = _level(bound, "bound", q, where)
+        self.hold = check_positive_scalar(hold, "hold", where)
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+            raise ValidationError(f"{where}: seed must be a nonnegative integer; found {seed!r}")
+        self.seed = int(seed)
+        self._rng = np.random.default_rng(self.seed)
+        self._values = np.empty((0, q))
+        self._zero = np.zeros(q)
+
+    def _value(self, k: int) -> Array:
+        if k < 0:
+            return self._zero
+        while k >= len(self._values):
+            block = self._rng.uniform(0.0, 1.0, size=(self.BLOCK, self.q)) * self.bound
+            self._values = np.concatenate([self._values, block])
+        return self._values[k]
+
+    def _index(self, t: float) -> int:
+        return math.floor(t / self.hold)
+
+    def breakpoints(self, t0: float, t1: float) -> list[float]:
+        k = self._index(t0) + 1
+        out = []
+        while k * self.hold < t1:
+            if k * self.hold > t0:
+                out.append(k * self.hold)
+            k += 1
+        return out
+
+    def coefficients(self, t0: float, t1: float) -> Coefficients:
+        return self._value(self._index(0.5 * (t0 + t1))), self._zero, self._zero
+
+    def __call__(self, t: float) -> Array:
+        return self._value(self._index(t)).copy()
+
+    def spec(self) -> dict[str, Any]:
+        return {"kind": "noise", "bound": self.bound.tolist(), "hold": self.hold, "seed": self.seed}
+
+
 class CallableDisturbance(Disturbance):
     """A user function ``f(t) -> (q,)`` with nonnegative values, checked on every call."""
 
@@ -201,18 +392,20 @@ def make_disturbance(spec: Any, q: int, where: str = "disturbance") -> Disturban
         return CallableDisturbance(q, spec, where)
     if not isinstance(spec, dict):
         raise ValidationError(
-            f"{where} must be 'none', 'abs_sin', 'step', a mapping with a 'kind', or a callable; "
-            f"found {spec!r}"
+            f"{where} must be 'none', 'abs_sin', 'step', 'pulse', 'noise', a mapping with a "
+            f"'kind', or a callable; found {spec!r}"
         )
     kind = spec.get("kind")
     fields = {
         "none": set(),
         "abs_sin": {"amplitude", "frequency"},
         "step": {"value", "time", "before"},
+        "pulse": {"level", "width", "period", "start", "count", "intervals"},
+        "noise": {"bound", "hold", "seed"},
     }
-    if kind not in fields:
+    if not isinstance(kind, str) or kind not in fields:
         raise ValidationError(
-            f"{where}.kind must be one of 'none', 'abs_sin', 'step'; found {kind!r}"
+            f"{where}.kind must be one of {', '.join(repr(k) for k in fields)}; found {kind!r}"
         )
     unknown = set(spec) - fields[kind] - {"kind"}
     if unknown:
@@ -222,6 +415,10 @@ def make_disturbance(spec: Any, q: int, where: str = "disturbance") -> Disturban
         return NoDisturbance(q)
     if kind == "abs_sin":
         return AbsSin(q, where=where, **args)
+    if kind == "pulse":
+        return Pulse(q, where=where, **args)
+    if kind == "noise":
+        return Noise(q, where=where, **args)
     return Step(q, where=where, **args)
 
 
@@ -230,6 +427,26 @@ def _level(value: Any, name: str, q: int, where: str) -> Array:
     vec = as_vector(np.broadcast_to(arr, (q,)) if np.ndim(arr) == 0 else arr, name, where, size=q)
     check_nonnegative(vec, name, where)
     return vec
+
+
+def _intervals(value: Any, where: str) -> list[tuple[float, float]]:
+    try:
+        pairs = [(float(a), float(b)) for a, b in value]
+    except (TypeError, ValueError):
+        raise ValidationError(
+            f"{where}: intervals must be a list of [start, end] pairs; found {value!r}"
+        ) from None
+    if not pairs:
+        raise ValidationError(f"{where}: intervals must not be empty")
+    prev = 0.0
+    for k, (a, b) in enumerate(pairs):
+        if not (math.isfinite(a) and math.isfinite(b)) or a < prev or b <= a:
+            raise ValidationError(
+                f"{where}: intervals[{k}] = [{a:g}, {b:g}] must be finite, sorted, disjoint, "
+                "start >= 0 and end > start"
+            )
+        prev = b
+    return pairs
 
 
 def _num_or_seq(v: Any) -> bool:

@@ -31,7 +31,8 @@ class Rollout:
         Outputs and errors ``y_i - y0``.
     y0 : (K+1, l) ndarray
     u : (K, sum m_i) ndarray
-        Inputs applied over each step (after clipping).
+        Inputs applied over each step (after clipping; after a positivity shield, the
+        shield's ``infos[agent]["shield_action"]``).
     d : (K+1, q) ndarray
         Disturbance at the sample times.
     graph : (K+1,) int ndarray
@@ -96,7 +97,9 @@ def rollout(
         actions, state = _act(policy, obs, state, start)
         start = False
         obs, _, terms, _, infos = env.step(actions)
-        us.append(np.concatenate([np.asarray(actions[a], dtype=float).reshape(-1) for a in agents]))
+        # A shield (posc_env.wrappers) reports the input it actually applied.
+        applied = [infos[a].get("shield_action", actions[a]) for a in agents]
+        us.append(np.concatenate([np.asarray(v, dtype=float).reshape(-1) for v in applied]))
         rec.append(infos)
         terminated = terminated or any(terms.values())
     bound = env.action_bound
