@@ -3,6 +3,7 @@
 - :func:`paper` -- the simulation example of *Robust Positive Consensus for Heterogeneous
   Multi-agent Systems* (Li, Tang, Li), exactly as printed (see ``shared/paper/NOTES.md``).
 - :func:`random` -- random heterogeneous scenarios, feasible by construction, up to N = 1000s.
+- :func:`perturb` -- uncertain plants: entries within ±rel of a scenario's (signs, zeros kept).
 - :func:`from_dict` / :func:`to_dict` -- any scenario as plain data::
 
     {
@@ -145,6 +146,17 @@ def random(n_agents: int, seed: int | None = None, **kwargs: Any) -> Scenario:
     from .random_scenario import random_scenario
 
     return random_scenario(n_agents, seed, **kwargs)
+
+
+def perturb(scenario: Scenario, rel: float, seed: int | None = None) -> Scenario:
+    """``scenario`` with every agent's plant drawn within ``±rel`` (relative) of the nominal.
+
+    Thin alias of :func:`posc_env.perturb.perturb` (see it for the rules: signs and zeros kept,
+    independent draws per agent, everything but the plants unchanged).
+    """
+    from .perturb import perturb as _perturb
+
+    return _perturb(scenario, rel, seed)
 
 
 # --- plain data -------------------------------------------------------------------------------

@@ -127,6 +127,11 @@ class ReferencePolicy:
     feedback : {"output", "state"}, optional
         Controller ``con-obs-2`` or ``con-obs-1``. Default: ``"output"`` (the paper's choice), or
         the Design's own feedback when a Design is given.
+    model : Scenario, optional
+        The plant model the controller believes in: ``gains="designed"`` designs on it and the
+        observer runs its ``A_i, B_i, C_i``. Default: the env's own scenario. Pass the nominal
+        scenario to run a nominal design on an env of perturbed plants
+        (:func:`posc_env.scenarios.perturb`); its agents must have the env's names and sizes.
 
     Notes
     -----
@@ -137,7 +142,13 @@ class ReferencePolicy:
     the start of every episode.
     """
 
-    def __init__(self, env: Any, gains: Any = "designed", feedback: str | None = None) -> None:
+    def __init__(
+        self,
+        env: Any,
+        gains: Any = "designed",
+        feedback: str | None = None,
+        model: Any = None,
+    ) -> None:
         reference = getattr(env, "reference", None)
         if reference != "generator":
             raise ValidationError(
@@ -146,7 +157,7 @@ class ReferencePolicy:
             )
         fb = None if feedback is None else check_choice(feedback, "feedback", FEEDBACKS)
         _check_observation(env, fb)  # before a possibly slow design
-        scenario = env.scenario
+        scenario = env.scenario if model is None else _check_model(env.scenario, model)
         self.design = resolve_design(scenario, gains, fb)
         self.feedback = fb if fb is not None else self.design.feedback
         _check_observation(env, self.feedback)
@@ -281,6 +292,25 @@ class ReferencePolicy:
     def _split(self, u: Array) -> dict[str, Array]:
         s = self._u_start
         return {a: u[s[i] : s[i + 1]] for i, a in enumerate(self.agents)}
+
+
+def _check_model(actual: Any, model: Any) -> Any:
+    """``model`` is a Scenario whose agents match ``actual``'s names and sizes."""
+    from ..scenario import Scenario
+
+    if not isinstance(model, Scenario):
+        raise ValidationError(f"model must be a Scenario; found {type(model).__name__}")
+    if model.agent_names != actual.agent_names:
+        raise ValidationError(
+            f"model: agents {model.agent_names} do not match the env's {actual.agent_names}"
+        )
+    for a, b in zip(model.agents, actual.agents, strict=True):
+        if (a.n, a.m, a.l) != (b.n, b.m, b.l):
+            raise ValidationError(
+                f"model: {a.name} has (n, m, l) = {(a.n, a.m, a.l)}; the env's has "
+                f"{(b.n, b.m, b.l)}"
+            )
+    return model
 
 
 def _check_observation(env: Any, feedback: str | None) -> None:
