@@ -50,9 +50,15 @@ X0 = {
 }
 
 
-@pytest.mark.parametrize("disturbance", ["none", "abs_sin_fast", "abs_sin_paper", "step"])
+@pytest.mark.parametrize(
+    "disturbance",
+    ["none", "abs_sin_fast", "abs_sin_paper", "step", "pulse", "pulse_list", "noise"],
+)
 def test_env_matches_ode_solver(disturbance):
     spec = {
+        "pulse": {"kind": "pulse", "level": 1.3, "width": 0.45, "period": 1.7, "start": 0.2},
+        "pulse_list": {"kind": "pulse", "level": 2.0, "intervals": [[0.5, 0.55], [3.1, 7.0]]},
+        "noise": {"kind": "noise", "bound": 2.0, "hold": 0.77, "seed": 3},
         "none": "none",
         "abs_sin_fast": {"kind": "abs_sin", "amplitude": 1.5, "frequency": 0.7},
         "abs_sin_paper": "abs_sin",
