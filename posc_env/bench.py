@@ -304,7 +304,15 @@ def bench_memory(sizes: list[int]) -> list[dict[str, Any]]:
 # --- PPO ------------------------------------------------------------------------------------------
 
 
-def bench_ppo(copies: int, rollouts: int, repeats: int, n_steps: int) -> list[dict[str, Any]]:
+def bench_ppo(
+    copies: int, rollouts: int, repeats: int, n_steps: int, n_epochs: int = 10, batch: int = 256
+) -> list[dict[str, Any]]:
+    """PPO agent-steps/s through both adapters at one configuration.
+
+    Two regimes are worth running: the train scripts' (few copies, 10 epochs of small batches:
+    the gradient updates dominate and the adapter hardly matters) and a rollout-bound one (many
+    copies, one epoch of large batches), where stepping the envs is most of the cost.
+    """
     try:
         import torch
         from stable_baselines3 import PPO
@@ -333,8 +341,8 @@ def bench_ppo(copies: int, rollouts: int, repeats: int, n_steps: int) -> list[di
                 "MlpPolicy",
                 venv,
                 n_steps=n_steps,
-                batch_size=min(256, n_steps * slots),
-                n_epochs=10,
+                batch_size=min(batch, n_steps * slots),
+                n_epochs=n_epochs,
                 seed=0,
                 device="cpu",
             )
@@ -347,7 +355,8 @@ def bench_ppo(copies: int, rollouts: int, repeats: int, n_steps: int) -> list[di
         out.append(
             {
                 "bench": "ppo",
-                "config": f"{label}, {copies} copies x 8, n_steps={n_steps}",
+                "config": f"{label}, {copies}x8, n_steps={n_steps}, "
+                f"{n_epochs} ep x {min(batch, n_steps * slots)}",
                 "unit": "agent-steps/s",
                 **r,
             }
@@ -435,6 +444,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         rows += bench_ppo(
             1 if quick else 16, 1 if quick else 2, 1 if quick else 3, 16 if quick else 128
         )
+        if not quick:  # the rollout-bound regime: 128 copies x 8 agents, one large-batch epoch
+            rows += bench_ppo(128, 2, 3, 64, n_epochs=1, batch=4096)
     report = {
         "quick": quick,
         "seconds": time.perf_counter() - t_start,

@@ -89,3 +89,13 @@ def test_args_parsing_and_errors(tmp_path):
         ppo.main(["--mode", "both", "--save-dir", str(tmp_path / "x"), "--progress-bar", "false"])
     with pytest.raises(ValidationError, match="not found"):
         load_checkpoint(tmp_path / "nothing")
+
+
+@pytest.mark.parametrize("algo", ["ppo", "sac"])
+def test_vector_env_adapter(algo, tmp_path):
+    """--vector-env true trains through posc_env.vector.sb3_vec_env; the checkpoint works alike."""
+    cfg, folder = train(algo, tmp_path, "--vector-env", "true", "--n-envs", "4")
+    assert cfg["args"]["vector_env"] is True
+    env = posc_env.parallel_env(**cfg["env"])
+    r = posc_env.rollout(env, load_checkpoint(folder, env), seed=0)
+    assert r.u.shape == (4, 8) and np.isfinite(r.u).all()

@@ -136,11 +136,19 @@ def make_vec_env(args: Any) -> Any:
 
     from posc_env.sb3 import SharedPolicyVecEnv
 
-    envs = [
-        posc_env.parallel_env(disturbance=d, **env_kwargs(args))
-        for d in disturbances(args.disturbance, args.n_envs)
-    ]
-    venv = SharedPolicyVecEnv(envs, action_scale=args.action_scale, reward_scale=args.reward_scale)
+    dists = disturbances(args.disturbance, args.n_envs)
+    scale = {"action_scale": args.action_scale, "reward_scale": args.reward_scale}
+    if getattr(args, "vector_env", False):
+        from posc_env.vector import sb3_vec_env
+
+        counts = {d: dists.count(d) for d in dict.fromkeys(dists)}
+        venv = sb3_vec_env(
+            [posc_env.vector_env(n, disturbance=d, **env_kwargs(args)) for d, n in counts.items()],
+            **scale,
+        )
+    else:
+        envs = [posc_env.parallel_env(disturbance=d, **env_kwargs(args)) for d in dists]
+        venv = SharedPolicyVecEnv(envs, **scale)
     venv.seed(args.seed)
     if args.normalize:
         venv = VecNormalize(
