@@ -6,7 +6,14 @@
 
 Policies: zero input, local proportional consensus (:mod:`posc_env.baselines`), the reference
 controller (:class:`posc_env.control.policy.ReferencePolicy`: output and state feedback, designed
-and published gains), and PPO and SAC (parameter sharing, several training seeds each).
+and published gains), and PPO and SAC (parameter sharing, several training seeds each), and the
+same PPO and SAC policies inside the positivity shield
+(:func:`posc_env.wrappers.positivity_shield`), with a table of what the shield cost.
+
+Robustness: every policy, built once on the nominal model (the reference designed on it, its
+observer running it), is run on perturbed plants (:func:`posc_env.scenarios.perturb`,
+``rel = 0.1`` and ``0.3``); episode k uses the plants of ``perturb(paper, rel, seed=eval_seed + k)``
+and the env seed ``eval_seed + k``, so every policy meets the same plants and initial states.
 
 Episode k of every policy starts from the env's seed ``eval_seed + k``: the same initial state
 and switching schedule for every policy, run twice -- with ``d = 0`` and with
@@ -43,6 +50,8 @@ from train import common
 DISTURBANCES = ("none", "abs_sin")
 D_LABEL = {"none": "d = 0", "abs_sin": "d = |sin(0.01 t)|"}
 RL_ALGOS = ("ppo", "sac")
+#: Relative plant perturbations of the robustness section.
+ROBUST_RELS = (0.1, 0.3)
 
 
 @dataclass
@@ -82,6 +91,7 @@ class Entry:
     label: str
     kind: str  # "heuristic" | "reference" | "rl"
     build: Any  # env -> policy, or list of (seed, env -> policy) for RL
+    shield: bool = False  # run inside the positivity shield
 
 
 def reference_entries() -> tuple[list[Entry], str | None]:
@@ -126,6 +136,9 @@ def rl_entries(ckpt_root: Path, seeds: int) -> list[Entry]:
             builds.append((s, lambda env, f=folder: load_checkpoint(f, env)))
         n = len(builds)
         out.append(Entry(algo, f"{algo.upper()} (shared, {n} seeds)", "rl", builds))
+    for algo, e in zip(RL_ALGOS, list(out), strict=True):
+        label = f"{algo.upper()} + shield (shared, {len(e.build)} seeds)"
+        out.append(Entry(f"{algo}_shield", label, "rl", e.build, shield=True))
     return out
 
 
@@ -175,8 +188,33 @@ def train_all(root: Path, seeds: int, quick: bool, progress: bool) -> dict[str, 
 # --- evaluation -----------------------------------------------------------------------------------
 
 
-def bench_env(disturbance: str) -> Any:
-    return posc_env.parallel_env(disturbance=disturbance, **common.BENCH_ENV)
+def bench_env(disturbance: str, scenario: Any = None) -> Any:
+    kwargs = dict(common.BENCH_ENV)
+    if scenario is not None:
+        kwargs["scenario"] = scenario
+    return posc_env.parallel_env(disturbance=disturbance, **kwargs)
+
+
+def shielded(env: Any) -> Any:
+    from posc_env.wrappers import positivity_shield
+
+    return positivity_shield(env)
+
+
+def _rollout(env: Any, policy: Any, seed: int) -> tuple[Any, dict[str, float]]:
+    """One episode; with a shield, also its per-episode shield statistics."""
+    if not hasattr(env, "reset_stats"):
+        return posc_env.rollout(env, policy, seed=seed), {}
+    env.reset_stats()
+    r = posc_env.rollout(env, policy, seed=seed)
+    st = env.stats
+    n = max(1, st["agent_steps"])
+    return r, {
+        "shield_active_pct": 100.0 * st["active"] / n,
+        "shield_shift_mean": st["shift_sum"] / n,
+        "shield_shift_max": st["shift_max"],
+        "shield_infeasible": float(st["infeasible"]),
+    }
 
 
 def episode_scores(r0: Any, rd: Any) -> dict[str, dict[str, float]]:
@@ -196,24 +234,62 @@ def episode_scores(r0: Any, rd: Any) -> dict[str, dict[str, float]]:
     return out
 
 
-def evaluate(entries: list[Entry], episodes: int, eval_seed: int, bar: Any) -> dict[str, Any]:
+def _paired(envs: dict[str, Any], pols: dict[str, Any], e: Entry, seed: int) -> dict:
+    runs, extra = {}, {}
+    for d in DISTURBANCES:
+        env = shielded(envs[d]) if e.shield else envs[d]
+        runs[d], extra[d] = _rollout(env, pols[d], seed)
+    out = episode_scores(runs["none"], runs["abs_sin"])
+    for d in DISTURBANCES:
+        out[d].update(extra[d])
+    return out
+
+
+def _policies(entries: list[Entry]) -> list[tuple[Entry, int, dict[str, Any]]]:
+    """Every (entry, group, {disturbance: policy}), built once on the nominal bench envs."""
+    envs = {d: bench_env(d) for d in DISTURBANCES}
+    out = []
+    for e in entries:
+        groups = e.build if e.kind == "rl" else [(0, e.build)]
+        for g, build in groups:
+            out.append((e, g, {d: build(envs[d]) for d in DISTURBANCES}))
+    return out
+
+
+def evaluate(
+    entries: list[Entry], episodes: int, eval_seed: int, bar: Any, policies: Any = None
+) -> dict[str, Any]:
     """Scores[key][group] = list of per-episode score dicts (group = training seed or 0)."""
     envs = {d: bench_env(d) for d in DISTURBANCES}
     scores: dict[str, Any] = {}
-    for e in entries:
-        groups = e.build if e.kind == "rl" else [(0, e.build)]
-        scores[e.key] = {}
-        for g, build in groups:
-            pols = {d: build(envs[d]) for d in DISTURBANCES}
-            eps = []
-            for k in range(episodes):
-                seed = eval_seed + k
-                r0 = posc_env.rollout(envs["none"], pols["none"], seed=seed)
-                rd = posc_env.rollout(envs["abs_sin"], pols["abs_sin"], seed=seed)
-                eps.append(episode_scores(r0, rd))
-                bar.update(1)
-            scores[e.key][g] = eps
+    for e, g, pols in policies if policies is not None else _policies(entries):
+        eps = []
+        for k in range(episodes):
+            eps.append(_paired(envs, pols, e, eval_seed + k))
+            bar.update(1)
+        scores.setdefault(e.key, {})[g] = eps
     return scores
+
+
+def evaluate_robust(
+    entries: list[Entry], episodes: int, eval_seed: int, bar: Any, policies: Any
+) -> dict[str, Any]:
+    """Scores[rel][key][group] on perturbed plants (module docstring), nominal policies."""
+    from posc_env import scenarios
+
+    nominal = bench_env("none").scenario
+    out: dict[str, Any] = {}
+    for rel in ROBUST_RELS:
+        scores: dict[str, Any] = {}
+        for k in range(episodes):
+            seed = eval_seed + k
+            plant = scenarios.perturb(nominal, rel, seed=seed)
+            envs = {d: bench_env(d, plant) for d in DISTURBANCES}
+            for e, g, pols in policies:
+                scores.setdefault(e.key, {}).setdefault(g, []).append(_paired(envs, pols, e, seed))
+                bar.update(1)
+        out[f"{rel:g}"] = scores
+    return out
 
 
 # --- statistics -----------------------------------------------------------------------------------
@@ -327,11 +403,47 @@ def per_seed_table(rows: list[dict]) -> str:
     return "\n".join(out) + "\n"
 
 
+def shield_table(rows: list[dict], scores: dict[str, Any]) -> str:
+    """What the shield cost: each RL policy with and without it, per disturbance."""
+    by = {(r["policy"], r["disturbance"]): r for r in rows}
+    out = [
+        "| policy | disturbance | ∫‖e‖² dt without → with shield | change | violations % "
+        "without → with | shield active % of agent-steps | mean / max shift | infeasible steps |",
+        "|---|---|---|---:|---|---:|---|---:|",
+    ]
+    for algo in RL_ALGOS:
+        key = f"{algo}_shield"
+        if key not in scores or (algo, "none") not in by:
+            continue
+        for d in DISTURBANCES:
+            raw, sh = by[(algo, d)], by[(key, d)]
+            eps = [ep[d] for g in scores[key].values() for ep in g]
+            active = float(np.mean([ep["shield_active_pct"] for ep in eps]))
+            shift = float(np.mean([ep["shield_shift_mean"] for ep in eps]))
+            smax = float(np.max([ep["shield_shift_max"] for ep in eps]))
+            infeas = int(np.sum([ep["shield_infeasible"] for ep in eps]))
+            change = 100.0 * (sh["ise"] - raw["ise"]) / raw["ise"] if raw["ise"] else 0.0
+            out.append(
+                f"| {algo.upper()} | {D_LABEL[d]} | {raw['ise']:.4g} → {sh['ise']:.4g} | "
+                f"{change:+.1f}% | {raw['viol_pct']:.3g} → {sh['viol_pct']:.3g} | "
+                f"{active:.3g} | {shift:.3g} / {smax:.3g} | {infeas} |"
+            )
+    return "\n".join(out) + "\n"
+
+
+def robustness_md(robust_rows: dict[str, list[dict]], gamma: float | None) -> str:
+    out = []
+    for rel, rows in robust_rows.items():
+        tables = markdown_tables(rows, gamma).replace("### ", f"#### rel = {rel}, ")
+        out += [tables]
+    return "\n".join(out)
+
+
 CSV_KEYS = ["policy", "label", "disturbance", "n_seeds", "n_episodes"]
 
 
 def write_csv(rows: list[dict], path: Path) -> None:
-    keys = list(CSV_KEYS)
+    keys = list(CSV_KEYS) + (["rel"] if any("rel" in r for r in rows) else [])
     for k, _, _, stat in COLUMNS + L2_COLUMNS:
         keys += [k, k + "_lo", k + "_hi"] if stat == "mean" else [k]
     with path.open("w", newline="") as f:
@@ -399,7 +511,7 @@ def plot_trajectories(entries: list[Entry], seed: int, path: Path) -> None:
     env = bench_env("none")
     for ax, e in zip(axes, entries, strict=False):
         build = e.build[0][1] if e.kind == "rl" else e.build
-        r = posc_env.rollout(env, build(env), seed=seed)
+        r = posc_env.rollout(shielded(env) if e.shield else env, build(env), seed=seed)
         for i in range(r.y.shape[1]):
             ax.plot(r.t, r.y[:, i, 0], lw=0.9)
         ax.plot(r.t, r.y0[:, 0], "k--", lw=1.8, label="y0")
@@ -439,9 +551,21 @@ def run(args: Args) -> dict[str, Any]:
         t_eval = time.perf_counter()
         entries, notes = all_entries(ckpt_root, args.train_seeds)
         n_runs = sum(args.episodes * (len(e.build) if e.kind == "rl" else 1) for e in entries)
+        n_runs *= 1 + len(ROBUST_RELS)
         with tqdm(total=n_runs, desc="episodes", disable=not args.progress_bar) as bar:
-            scores = evaluate(entries, args.episodes, args.eval_seed, bar)
+            policies = _policies(entries)
+            scores = evaluate(entries, args.episodes, args.eval_seed, bar, policies)
+            t_robust = time.perf_counter()
+            robust = evaluate_robust(entries, args.episodes, args.eval_seed, bar, policies)
+            t_robust = time.perf_counter() - t_robust
         rows = aggregate(entries, scores, args.bootstrap, args.ci_seed)
+        robust_rows = {
+            rel: [
+                {**r, "rel": float(rel)}
+                for r in aggregate(entries, sc, args.bootstrap, args.ci_seed)
+            ]
+            for rel, sc in robust.items()
+        }
         gamma = bench_env("none").scenario.gamma
         if args.plots:
             plot_learning_curves(ckpt_root, args.train_seeds, rows, out / "learning_curves.png")
@@ -459,7 +583,7 @@ def run(args: Args) -> dict[str, Any]:
             tmp.cleanup()
     wall = time.perf_counter() - t0
     tables = markdown_tables(rows, gamma)
-    write_csv(rows, out / "benchmark.csv")
+    write_csv(rows + [r for rr in robust_rows.values() for r in rr], out / "benchmark.csv")
     md = [
         "# posc_env benchmark",
         "",
@@ -469,6 +593,14 @@ def run(args: Args) -> dict[str, Any]:
         "Mean [95% bootstrap CI].",
         "",
         tables,
+        "#### What the positivity shield cost",
+        "",
+        "The shield (`posc_env.wrappers.positivity_shield`) replaces each action by the closest "
+        "one in the action box that keeps the next sampled state nonnegative for every "
+        "nonnegative disturbance (it reads the true state and the exact ZOH matrices). Shift: "
+        "‖u_applied − clip(a)‖ per agent-step.",
+        "",
+        shield_table(rows, scores),
         "#### RL: mean ∫‖e‖² dt per training seed",
         "",
         per_seed_table(rows),
@@ -486,8 +618,24 @@ def run(args: Args) -> dict[str, Any]:
             f"| {name} | `{c.get('command')}` | {c.get('total_timesteps')} | "
             f"{c.get('wall_time_s')} | {c.get('fps')} | {commit} |"
         )
+    md += [
+        "",
+        "## Robustness: perturbed plants",
+        "",
+        "Every policy as above (built on the nominal model: the reference designed on it and "
+        "its observer running it; the shield uses the true, perturbed plant), on plants drawn "
+        "by `posc_env.scenarios.perturb(paper, rel, seed=eval_seed + k)` (every nonzero entry "
+        "of A_i, B_i, C_i, D_i within ±rel, signs and zeros kept, each agent its own draw); "
+        "episode k also resets with seed eval_seed + k. Same columns.",
+        "",
+        robustness_md(robust_rows, gamma),
+    ]
     t_ev = time.perf_counter() - t_eval
-    md += ["", f"Compare wall time: {wall:.0f} s (evaluation and plots {t_ev:.0f} s)."]
+    md += [
+        "",
+        f"Compare wall time: {wall:.0f} s (evaluation and plots {t_ev:.0f} s, of which the "
+        f"robustness section {t_robust:.0f} s).",
+    ]
     md += [f"Note: {n}" for n in notes]
     (out / "benchmark.md").write_text("\n".join(md) + "\n")
     result = {
@@ -495,7 +643,12 @@ def run(args: Args) -> dict[str, Any]:
         "env": common.BENCH_ENV,
         "gamma": gamma,
         "rows": rows,
+        "robust_rows": robust_rows,
         "episodes": {k: {str(g): v for g, v in s.items()} for k, s in scores.items()},
+        "robust_episodes": {
+            rel: {k: {str(g): v for g, v in s.items()} for k, s in sc.items()}
+            for rel, sc in robust.items()
+        },
         "checkpoints": checkpoints,
         "notes": notes,
         "timing": {

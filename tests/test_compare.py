@@ -76,3 +76,20 @@ def test_missing_checkpoints_say_how_to_make_them(tmp_path):
     with pytest.raises(ValidationError, match=r"python -m train.ppo --seed 0"):
         compare.main(["--checkpoints", str(tmp_path), "--out", str(tmp_path / "o"),
                       "--progress-bar", "false"])  # fmt: skip
+
+
+def test_shielded_rows_have_no_violations_and_robustness_is_reported(quick_runs):
+    a, _, ra, _ = quick_runs
+    keys = {r["policy"] for r in ra["rows"]}
+    assert {"ppo_shield", "sac_shield"} <= keys
+    for rows in [ra["rows"], *ra["robust_rows"].values()]:
+        for r in rows:
+            if r["policy"].endswith("_shield"):
+                assert r["viol_pct"] == 0.0 and r["min_x"] >= 0.0, r["label"]
+    assert set(ra["robust_rows"]) == {"0.1", "0.3"}
+    assert {r["policy"] for r in ra["robust_rows"]["0.3"]} == keys
+    md = (a / "benchmark.md").read_text()
+    assert "What the positivity shield cost" in md and "## Robustness: perturbed plants" in md
+    assert "#### rel = 0.3, d = |sin(0.01 t)|" in md
+    csv_text = (a / "benchmark.csv").read_text()
+    assert "ppo_shield" in csv_text and ",0.3" in csv_text
