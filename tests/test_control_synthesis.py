@@ -246,3 +246,25 @@ def test_bad_arguments(sc):
         design(sc, feedback="observer")
     with pytest.raises(DesignError, match=r"scenario 'custom' carries no published gains"):
         paper_design(sc.replace(published=None, name="custom", graphs=[g.edges for g in sc.graphs]))
+
+
+def test_max_sampling_period_bounds_the_positive_sampled_loop():
+    """Below the limit Ad + Bd K1 >= 0 (the held loop is positive), just above it is not;
+    the policy warns when the env samples slower than that."""
+    import gymnasium  # noqa: F401 - the warning goes through gymnasium's logger
+
+    import posc_env
+    from posc_env.control import max_sampling_period
+    from posc_env.discretisation import zoh
+
+    sc = paper()
+    d = design(sc, feedback="output")
+    a5 = sc.agents[4]
+    limit = max_sampling_period(a5, d.agents["agent_5"].K1)
+    assert limit == pytest.approx(1 / 2.0958, rel=1e-3)  # 1 + h K1[0, 0] = 0 for B = e_1
+    for h, ok in ((0.99 * limit, True), (1.01 * limit, False)):
+        Ad, Bd = zoh(a5.A, a5.B, h)
+        assert ((Ad + Bd @ d.agents["agent_5"].K1).min() >= 0) == ok
+    assert d.info["max_dt"]["agent_5"] == pytest.approx(limit)
+    with pytest.warns(UserWarning, match=r"agent_5, agent_6, agent_8: dt = 0.5 exceeds 0.477"):
+        posc_env.ReferencePolicy(posc_env.parallel_env(dt=0.5), gains=d)

@@ -39,6 +39,7 @@ from .synthesis import (
 )
 from .verification import (
     frequency_sweep_gain,
+    max_sampling_period,
     tracking_loop,
     verify_gains,
     zero_frequency_gain,
@@ -58,6 +59,7 @@ __all__ = [
     "diagonal_lmi",
     "frequency_sweep_gain",
     "lemma1_bound",
+    "max_sampling_period",
     "paper_design",
     "solve_regulator",
     "theorem1",
@@ -235,6 +237,10 @@ def _build(
         "theorem": theorem,
         "l2_gain": {
             names[group[0]]: g.certificate.l2_gain
+            for group, g in zip(report.types, per_type, strict=True)
+        },
+        "max_dt": {
+            names[group[0]]: max_sampling_period(scenario.agents[group[0]], g.K1)
             for group, g in zip(report.types, per_type, strict=True)
         },
         "solve_time_s": time.perf_counter() - t0,

@@ -94,6 +94,28 @@ def check_design(scenario: Any, design: Design, feedback: str) -> None:
                 raise ValidationError(f"{a.name}: {label} has shape {found}; expected {shape}")
 
 
+def warn_sampling_period(scenario: Any, design: Design, dt: float) -> None:
+    """Warn when ``dt`` exceeds the period up to which the held loop stays positive.
+
+    See :func:`posc_env.control.verification.max_sampling_period`; the continuous-time
+    certificate says nothing about sampled use. Identical agent types are checked once.
+    """
+    import gymnasium
+
+    from .verification import max_sampling_period
+
+    for group in scenario.agent_types():
+        a = scenario.agents[group[0]]
+        limit = max_sampling_period(a, design.agents[a.name].K1, h_max=2.0 * dt)
+        if dt > limit:
+            names = ", ".join(scenario.agent_names[i] for i in group)
+            gymnasium.logger.warn(
+                f"{names}: dt = {dt:g} exceeds {limit:.4g}, the longest sampling period for "
+                "which the held loop Ad + Bd K1 stays nonnegative; positivity of the sampled "
+                "closed loop is not guaranteed"
+            )
+
+
 def observer_matrices(A: Array, B: Array, C: Array, K3: Array, h: float) -> tuple[Array, Array]:
     """Exact ZOH discretisation of ``xi' = (A - K3 C) xi + [B, K3] [u; y]`` for step ``h``.
 
@@ -164,6 +186,7 @@ class ReferencePolicy:
         self.env = env
         self.agents = list(scenario.agent_names)
         self.dt = float(env.dt)
+        warn_sampling_period(scenario, self.design, self.dt)
         self.action_bound = float(env.action_bound)
         eng = env.engine
         self._u_start = eng.u_start.copy()

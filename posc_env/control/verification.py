@@ -117,6 +117,54 @@ def frequency_sweep_gain(A: Any, B: Any, C: Any, omegas: Any = None) -> tuple[fl
     return float(gains[k]), float(w[k])
 
 
+def max_sampling_period(agent: Agent, K1: Any, h_max: float = 10.0) -> float:
+    """Largest sampling period for which the held state-feedback loop stays positive.
+
+    The proofs are in continuous time. Held over a sample (zero-order hold), ``u = K1 x + K2 w``
+    gives ``x[k+1] = (Ad + Bd K1) x[k] + Bd K2 w[k] + (a term >= 0 for d >= 0)`` with
+    ``Ad = e^{A h}``, ``Bd = ∫_0^h e^{A s} ds B``; ``Bd K2 >= 0``, so the sampled loop is positive
+    when ``Ad(h) + Bd(h) K1 >= 0``. That holds for small ``h`` when ``A + B K1`` is Metzler and
+    fails once ``h`` is of the order of ``1 / |K1|``.
+
+    For output feedback the same matrix must be nonnegative (the condition is necessary), but
+    the exactly discretised observer adds sign-indefinite terms of order ``h^2`` to the
+    observer error, so it is not sufficient there.
+
+    Parameters
+    ----------
+    agent : Agent
+    K1 : (m, n) array_like
+    h_max : float
+        Largest period looked at.
+
+    Returns
+    -------
+    float
+        The first ``h`` (to 1e-9 relative, found on a log grid from 1e-4 and refined by
+        bisection) at which an entry of ``Ad(h) + Bd(h) K1`` turns negative; ``h_max`` if none
+        does up to it.
+    """
+    from ..discretisation import zoh
+
+    K = np.asarray(K1, dtype=float)
+
+    def positive(h: float) -> bool:
+        Ad, Bd = zoh(agent.A, agent.B, h)
+        M = Ad + Bd @ K
+        return bool(M.min() >= -1e-12 * max(1.0, float(np.abs(M).max())))
+
+    lo = 0.0
+    for h in np.geomspace(1e-4, h_max, 60):
+        if not positive(float(h)):
+            hi = float(h)
+            while hi - lo > 1e-9 * hi:
+                mid = 0.5 * (lo + hi)
+                lo, hi = (mid, hi) if positive(mid) else (lo, mid)
+            return lo
+        lo = float(h)
+    return float(h_max)
+
+
 def verify_gains(
     agent: Agent,
     pattern: Pattern,

@@ -39,7 +39,12 @@ class BatchedReferencePolicy:
     """
 
     def __init__(self, venv: Any, gains: Any = "designed", feedback: str | None = None) -> None:
-        from ..control.policy import FEEDBACKS, observer_matrices, resolve_design
+        from ..control.policy import (
+            FEEDBACKS,
+            observer_matrices,
+            resolve_design,
+            warn_sampling_period,
+        )
         from ..engine import block_diag
         from ..validation import check_choice
 
@@ -55,6 +60,7 @@ class BatchedReferencePolicy:
             )
         fb = None if feedback is None else check_choice(feedback, "feedback", FEEDBACKS)
         self.design = resolve_design(venv.scenario, gains, fb)
+        warn_sampling_period(venv.scenario, self.design, float(venv.dt))
         self.feedback = fb if fb is not None else self.design.feedback
         if self.feedback == "state" and venv.observation != "state":
             raise ValidationError(
