@@ -50,6 +50,7 @@ from .validation import (
     check_nonnegative,
     check_positive_scalar,
     check_real_scalar,
+    check_time_scale,
 )
 
 Coefficients = tuple[Array, Array, Array]
@@ -79,6 +80,11 @@ class Disturbance:
     @property
     def is_zero(self) -> bool:
         return False
+
+    @property
+    def time_scale(self) -> float:
+        """Shortest gap between breakpoints that recur without end (inf: finitely many)."""
+        return math.inf
 
     def spec(self) -> dict[str, Any]:
         raise NotImplementedError
@@ -115,11 +121,16 @@ class AbsSin(Disturbance):
         self.q = q
         self.amplitude = abs(check_real_scalar(amplitude, "amplitude", where))
         self.omega = check_positive_scalar(frequency, "frequency", where)
+        check_time_scale(math.pi / self.omega, "the half period pi / frequency", where)
         self._ones = np.ones(q)
         self._zero = np.zeros(q)
 
     def __call__(self, t: float) -> Array:
         return self._ones * abs(self.amplitude * math.sin(self.omega * t))
+
+    @property
+    def time_scale(self) -> float:
+        return math.pi / self.omega
 
     def breakpoints(self, t0: float, t1: float) -> list[float]:
         half = math.pi / self.omega
@@ -221,8 +232,8 @@ class Pulse(Disturbance):
         self.intervals = None
         if width is None:
             raise ValidationError(f"{where}: a pulse needs 'width' (and 'period') or 'intervals'")
-        self.width = check_positive_scalar(width, "width", where)
-        self.period = math.inf if period is None else check_positive_scalar(period, "period", where)
+        self.width = check_time_scale(width, "width", where)
+        self.period = math.inf if period is None else check_time_scale(period, "period", where)
         if self.width > self.period:
             raise ValidationError(
                 f"{where}: width = {self.width:g} must not exceed period = {self.period:g}"
@@ -265,6 +276,13 @@ class Pulse(Disturbance):
         if self.count is not None and k >= self.count:
             return False
         return t - (self.start + (k * p if math.isfinite(p) else 0.0)) < self.width
+
+    @property
+    def time_scale(self) -> float:
+        if self.intervals is not None or self.count is not None:
+            return math.inf
+        gap = self.period - self.width
+        return min(self.width, gap) if gap > 0 else self.period
 
     def breakpoints(self, t0: float, t1: float) -> list[float]:
         return self._edges(t0, t1)
@@ -312,7 +330,7 @@ class Noise(Disturbance):
     ) -> None:
         self.q = q
         self.bound = _level(bound, "bound", q, where)
-        self.hold = check_positive_scalar(hold, "hold", where)
+        self.hold = check_time_scale(hold, "hold", where)
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
             raise ValidationError(f"{where}: seed must be a nonnegative integer; found {seed!r}")
         self.seed = int(seed)
@@ -327,6 +345,10 @@ class Noise(Disturbance):
             block = self._rng.uniform(0.0, 1.0, size=(self.BLOCK, self.q)) * self.bound
             self._values = np.concatenate([self._values, block])
         return self._values[k]
+
+    @property
+    def time_scale(self) -> float:
+        return self.hold
 
     def _index(self, t: float) -> int:
         return math.floor(t / self.hold)

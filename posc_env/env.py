@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import warnings
 from typing import Any
 
 import gymnasium
 import numpy as np
 from pettingzoo import ParallelEnv
+from scipy.linalg import expm
 
 from .disturbance import make_disturbance
 from .engine import Engine
@@ -14,7 +16,12 @@ from .errors import ValidationError
 from .scenario import Scenario
 from .scenarios import paper
 from .topology import Schedule
-from .validation import Array, as_vector, check_choice, check_nonnegative, check_positive_scalar
+from .validation import Array, as_vector, check_choice, check_initial, check_positive_scalar
+
+#: At most this many pieces (disturbance breakpoints, switching instants) per step on average.
+MAX_PIECES_PER_STEP = 10_000
+#: The pattern may grow to at most this size within an episode (errors squared stay finite).
+MAX_PATTERN_GROWTH = 1e100
 
 OBSERVATIONS = ("state", "output")
 REFERENCES = ("generator", "none")
@@ -179,6 +186,7 @@ class PositiveConsensusEnv(ParallelEnv):
         self.render_mode = render_mode
         dist = scenario.disturbance if disturbance is None else disturbance
         self.disturbance = make_disturbance(dist, scenario.agents[0].q)
+        self._check_resolution()
         self.engine = Engine(scenario, self.disturbance)
         self._pattern_step = self.engine.pattern_matrix(self.dt)
 
@@ -190,6 +198,30 @@ class PositiveConsensusEnv(ParallelEnv):
         self._np_random: np.random.Generator | None = None
         self._t = 0.0
         self._k = 0
+
+    def _check_resolution(self) -> None:
+        """Reject a ``dt`` that would split every step into too many pieces, and episodes in
+        which the pattern overflows (both found by fuzzing: a hang, and NaN errors)."""
+        for what, scale in (
+            ("disturbance", self.disturbance.time_scale),
+            ("switching signal", self.scenario.switching.time_scale),
+        ):
+            if self.dt / scale > MAX_PIECES_PER_STEP:
+                raise ValidationError(
+                    f"dt = {self.dt:g} spans {self.dt / scale:.3g} periods of the {what} "
+                    f"(time scale {scale:g} s); at most {MAX_PIECES_PER_STEP} pieces per step "
+                    "are supported: use a smaller dt"
+                )
+        horizon = self.dt * self.max_cycles
+        with np.errstate(all="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            growth = float(np.abs(expm(self.scenario.pattern.A0 * horizon)).max())
+        if not np.isfinite(growth) or growth > MAX_PATTERN_GROWTH:
+            raise ValidationError(
+                f"the pattern grows by more than {MAX_PATTERN_GROWTH:g} within the episode "
+                f"(dt * max_cycles = {horizon:g} s, e^(A0 T) reaches {growth:.3g}); use a "
+                "shorter episode"
+            )
 
     # --- spaces -----------------------------------------------------------------------------
 
@@ -301,12 +333,12 @@ class PositiveConsensusEnv(ParallelEnv):
             for name, value, i in self._per_agent(options["x0"], "x0"):
                 s, e = eng.x_start[i], eng.x_start[i + 1]
                 v = as_vector(value, f"options['x0'][{name!r}]", "", size=e - s)
-                check_nonnegative(v, f"options['x0'][{name!r}]")
+                check_initial(v, f"options['x0'][{name!r}]")
                 x[s:e] = v
         if "w0" in options:
             for name, value, i in self._per_agent(options["w0"], "w0"):
                 v = as_vector(value, f"options['w0'][{name!r}]", "", size=sc.pattern.n0)
-                check_nonnegative(v, f"options['w0'][{name!r}]")
+                check_initial(v, f"options['w0'][{name!r}]")
                 W[i] = v
         self._schedule = sc.switching.schedule(self._np_random)
         self._x = x

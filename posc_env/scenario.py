@@ -18,7 +18,7 @@ from .disturbance import Disturbance, make_disturbance
 from .errors import ValidationError
 from .systems import Agent, Pattern, check_agents
 from .topology import Graph, Switching, switching_from_spec
-from .validation import Array, as_vector, check_nonnegative, check_positive_scalar
+from .validation import MAX_INITIAL, Array, as_vector, check_initial, check_positive_scalar
 
 
 @dataclass(frozen=True, eq=False)
@@ -196,7 +196,7 @@ def _initial_w(w0: Any, names: list[str], n0: int, where: str = "w0") -> Array:
         for i, a in enumerate(names):
             as_vector(arr[i], f"{where}[{a!r}]", "", size=n0)
     for i, a in enumerate(names):
-        check_nonnegative(arr[i], f"w0[{a!r}]")
+        check_initial(arr[i], f"w0[{a!r}]")
     arr.setflags(write=False)
     return arr
 
@@ -208,4 +208,9 @@ def _range(r: Any) -> tuple[float, float]:
         raise ValidationError(f"x0_range must be a pair (low, high); found {r!r}") from None
     if not (np.isfinite(lo) and np.isfinite(hi)) or lo < 0 or hi < lo:
         raise ValidationError(f"x0_range must satisfy 0 <= low <= high; found ({lo:g}, {hi:g})")
+    if hi > MAX_INITIAL:
+        raise ValidationError(
+            f"x0_range: high = {hi:g} exceeds {MAX_INITIAL:g}, the largest initial value "
+            "accepted (observations are float32)"
+        )
     return lo, hi

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from .errors import ValidationError
-from .validation import Array, check_positive_scalar
+from .validation import Array, check_positive_scalar, check_time_scale
 
 #: Two times closer than this are the same instant (guards k*dt against a switching time).
 TIME_TOL = 1e-9
@@ -55,8 +55,10 @@ class Graph:
         names: Sequence[str] | None = None,
     ) -> None:
         clean: set[tuple[int, int]] = set()
+        if not _is_sequence(edges):
+            raise ValidationError(f"{where}: a graph is a list of edges; found {edges!r}")
         for k, edge in enumerate(edges):
-            if len(edge) != 2:
+            if not _is_sequence(edge) or len(edge) != 2:
                 raise ValidationError(f"{where}[{k}]: an edge is a pair of agents; found {edge!r}")
             i, j = (_node(v, n_agents, f"{where}[{k}]", names) for v in edge)
             if i == j:
@@ -92,6 +94,11 @@ class Graph:
         if self.n_agents == 1:
             return 0.0
         return float(np.sort(np.linalg.eigvalsh(self.laplacian))[1])
+
+
+def _is_sequence(v: Any) -> bool:
+    """A list, tuple or 1-D array (not a string or mapping): what an edge list or an edge is."""
+    return isinstance(v, (list, tuple)) or (isinstance(v, np.ndarray) and v.ndim >= 1)
 
 
 def _node(v: Any, n: int, where: str, names: Sequence[str] | None) -> int:
@@ -154,6 +161,11 @@ class Switching:
 
     n_graphs: int
 
+    @property
+    def time_scale(self) -> float:
+        """Shortest time between two switches that recur without end (inf: finitely many)."""
+        return float("inf")
+
     def schedule(self, rng: np.random.Generator) -> Schedule:  # pragma: no cover - abstract
         raise NotImplementedError
 
@@ -167,7 +179,7 @@ class PeriodicSwitching(Switching):
     def __init__(
         self, period: float, order: Sequence[int], n_graphs: int, where: str = "switching"
     ) -> None:
-        self.period = check_positive_scalar(period, "period", where)
+        self.period = check_time_scale(period, "period", where)
         self.order = tuple(
             _graph_index(g, n_graphs, f"{where}.order[{k}]") for k, g in enumerate(order)
         )
@@ -185,6 +197,10 @@ class PeriodicSwitching(Switching):
                 s.graphs.append(order[k % len(order)])
 
         return Schedule([0.0], [order[0]], extend)
+
+    @property
+    def time_scale(self) -> float:
+        return self.period
 
     def spec(self) -> dict[str, Any]:
         return {"kind": "periodic", "period": self.period, "order": list(self.order)}
@@ -246,7 +262,7 @@ class RandomSwitching(Switching):
     def __init__(
         self, min_dwell: float, max_dwell: float | None, n_graphs: int, where: str = "switching"
     ) -> None:
-        self.min_dwell = check_positive_scalar(min_dwell, "min_dwell", where)
+        self.min_dwell = check_time_scale(min_dwell, "min_dwell", where)
         self.max_dwell = (
             2.0 * self.min_dwell
             if max_dwell is None
@@ -269,6 +285,10 @@ class RandomSwitching(Switching):
 
         return Schedule([0.0], [int(rng.integers(p))], extend)
 
+    @property
+    def time_scale(self) -> float:
+        return self.min_dwell
+
     def spec(self) -> dict[str, Any]:
         return {"kind": "random", "min_dwell": self.min_dwell, "max_dwell": self.max_dwell}
 
@@ -285,7 +305,7 @@ def switching_from_spec(spec: Any, n_graphs: int, where: str = "switching") -> S
         "explicit": {"kind", "times", "graphs", "min_dwell"},
         "random": {"kind", "min_dwell", "max_dwell"},
     }
-    if kind not in keys:
+    if not isinstance(kind, str) or kind not in keys:
         raise ValidationError(
             f"{where}.kind must be one of 'periodic', 'explicit', 'random'; found {kind!r}"
         )

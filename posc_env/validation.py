@@ -89,6 +89,22 @@ def check_nonnegative(arr: Array, name: str, where: str = "") -> None:
         )
 
 
+#: Largest magnitude accepted for initial values (states, generator states): observations are
+#: float32 (max 3.4e38), and an initial 1e308 became an infinite observation (found by fuzzing).
+MAX_INITIAL = 1e30
+
+
+def check_initial(arr: Array, name: str, where: str = "") -> None:
+    """Entries nonnegative and at most :data:`MAX_INITIAL` (names the offending entry)."""
+    check_nonnegative(arr, name, where)
+    if arr.size and arr.max() > MAX_INITIAL:
+        pos = np.unravel_index(np.argmax(arr), arr.shape)
+        raise ValidationError(
+            f"{_prefix(where)}{name}{_index(pos)} = {arr[pos]:g} exceeds {MAX_INITIAL:g}, the "
+            "largest initial value accepted (observations are float32)"
+        )
+
+
 def check_metzler(arr: Array, name: str, where: str = "") -> None:
     """Square with nonnegative off-diagonal entries; names the most negative off-diagonal one."""
     if arr.shape[0] != arr.shape[1]:
@@ -112,6 +128,23 @@ def check_positive_scalar(
     if v < 0 or (v == 0 and not allow_zero):
         bound = ">= 0" if allow_zero else "> 0"
         raise ValidationError(f"{_prefix(where)}{name} must be finite and {bound}; found {value!r}")
+    return v
+
+
+#: Shortest time scale (s) a period, dwell time, pulse width or hold time may have: anything
+#: shorter would need more than 10^6 schedule entries or integration pieces per simulated second
+#: (fuzzing found that a period of 1e-300 s made the schedule grow until memory ran out).
+MIN_TIME_SCALE = 1e-6
+
+
+def check_time_scale(value: Any, name: str, where: str = "") -> float:
+    """A finite duration of at least :data:`MIN_TIME_SCALE` seconds."""
+    v = check_positive_scalar(value, name, where)
+    if v < MIN_TIME_SCALE:
+        raise ValidationError(
+            f"{_prefix(where)}{name} = {v:g} is shorter than {MIN_TIME_SCALE:g} s, the shortest "
+            "time scale the simulation resolves"
+        )
     return v
 
 

@@ -6,6 +6,7 @@ With that ``mu`` every generator state ``w_i`` stays nonnegative and the disagre
 
 from __future__ import annotations
 
+import math
 import weakref
 from collections.abc import Sequence
 from typing import Any
@@ -50,7 +51,10 @@ def algebraic_connectivity(graph: Graph | Any) -> float:
 def _lambda2(L: Array) -> float:
     N = L.shape[0]
     if N < 2:
-        return 0.0
+        # One agent: trivially connected and nothing to agree with. No finite lambda_2 exists;
+        # inf makes Lemma 1's bound ||A0|| / lambda_2 + 1 = 1 (fuzzing found that 0 here made
+        # the design of every one-agent scenario fail with "the graph is not connected").
+        return math.inf
     if N <= DENSE_MAX:
         return float(np.linalg.eigvalsh(L)[1])
     vals = scipy.sparse.linalg.eigsh(

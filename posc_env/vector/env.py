@@ -70,7 +70,7 @@ from ..discretisation import consensus_exponential
 from ..env import PositiveConsensusEnv
 from ..errors import ValidationError
 from ..topology import TIME_TOL, ExplicitSwitching, PeriodicSwitching
-from ..validation import Array, as_vector, check_nonnegative
+from ..validation import Array, as_vector, check_initial
 
 __all__ = ["VectorPositiveConsensusEnv", "vector_env"]
 
@@ -414,11 +414,11 @@ class VectorPositiveConsensusEnv:
                 if key == "x0":
                     s, e = eng.x_start[i], eng.x_start[i + 1]
                     v = as_vector(value, label, "", size=e - s)
-                    check_nonnegative(v, label)
+                    check_initial(v, label)
                     x0[s:e] = v
                 else:
                     v = as_vector(value, label, "", size=self.n0)
-                    check_nonnegative(v, label)
+                    check_initial(v, label)
                     w0[i] = v
         return x0, w0
 
