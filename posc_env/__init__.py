@@ -33,11 +33,14 @@ _LAZY = {
 
 
 def __getattr__(name: str) -> Any:
-    if name in _LAZY:
-        import importlib
+    import importlib
+    import importlib.util
 
+    if name in _LAZY:
         module, attr = _LAZY[name]
         return getattr(importlib.import_module(module), attr)
+    if importlib.util.find_spec(f"{__name__}.{name}") is not None:  # posc_env.metrics etc.
+        return importlib.import_module(f"{__name__}.{name}")
     raise AttributeError(f"module 'posc_env' has no attribute {name!r}")
 
 

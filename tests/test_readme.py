@@ -1,0 +1,22 @@
+"""The README's Python examples run as written (they are part of what it promises)."""
+
+import pathlib
+import re
+
+import pytest
+
+README = pathlib.Path(__file__).resolve().parents[1] / "README.md"
+BLOCKS = re.findall(r"```python\n(.*?)```", README.read_text(encoding="utf-8"), flags=re.S)
+
+
+def test_readme_has_examples():
+    assert len(BLOCKS) >= 4
+
+
+@pytest.mark.parametrize("k", range(len(BLOCKS)))
+def test_readme_example_runs(k, monkeypatch):
+    code = BLOCKS[k]
+    # Shorten the long loops of the examples; the code paths stay the same.
+    code = code.replace("vector_env(1024, max_cycles=3000)", "vector_env(4, max_cycles=30)")
+    code = code.replace("range(3000)", "range(30)")
+    exec(compile(code, f"README.md example {k}", "exec"), {"__name__": "readme"})
