@@ -283,7 +283,8 @@ def test_bad_reset_options(options, message):
         ({"action_bound": -1}, r"action_bound must be finite and > 0"),
         (
             {"disturbance": "gaussian"},
-            r"disturbance.kind must be one of 'none', 'abs_sin', 'step'; found 'gaussian'",
+            r"disturbance.kind must be one of 'none', 'abs_sin', 'step', 'pulse', 'noise'; "
+            r"found 'gaussian'",
         ),
         (
             {"disturbance": lambda t: [-1.0]},
