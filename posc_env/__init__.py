@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from pettingzoo.utils import wrappers
+from pettingzoo.utils import wrappers as _pz_wrappers
 from pettingzoo.utils.conversions import parallel_to_aec
 
 from .env import PositiveConsensusEnv
@@ -29,6 +29,7 @@ _LAZY = {
     "design": ("posc_env.control", "design"),
     "paper_design": ("posc_env.control", "paper_design"),
     "vector_env": ("posc_env.vector", "vector_env"),
+    "positivity_shield": ("posc_env.wrappers", "positivity_shield"),
 }
 
 
@@ -54,6 +55,7 @@ __all__ = [
     "env",
     "paper_design",
     "parallel_env",
+    "positivity_shield",
     "raw_env",
     "rollout",
     "vector_env",
@@ -77,4 +79,4 @@ def env(**kwargs: Any):
     actions itself and reports it in ``infos[agent]["action_clipped"]``, and a NaN action must
     reach the env to raise its ``ValueError`` naming the agent.
     """
-    return wrappers.OrderEnforcingWrapper(raw_env(**kwargs))
+    return _pz_wrappers.OrderEnforcingWrapper(raw_env(**kwargs))
