@@ -620,7 +620,7 @@ def run(args: Args) -> dict[str, Any]:
         )
     md += [
         "",
-        "## Robustness: perturbed plants",
+        "### Robustness: perturbed plants",
         "",
         "Every policy as above (built on the nominal model: the reference designed on it and "
         "its observer running it; the shield uses the true, perturbed plant), on plants drawn "

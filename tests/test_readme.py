@@ -20,3 +20,11 @@ def test_readme_example_runs(k, monkeypatch):
     code = code.replace("vector_env(1024, max_cycles=3000)", "vector_env(4, max_cycles=30)")
     code = code.replace("range(3000)", "range(30)")
     exec(compile(code, f"README.md example {k}", "exec"), {"__name__": "readme"})
+
+
+def test_readme_shows_the_current_benchmark():
+    """The README's results block is results/benchmark.md as the default compare wrote it."""
+    text = README.read_text(encoding="utf-8")
+    block = text.split("<!-- results:start -->\n", 1)[1].split("\n<!-- results:end -->", 1)[0]
+    results = (README.parent / "results" / "benchmark.md").read_text(encoding="utf-8")
+    assert block.strip() == results.split("\n", 1)[1].strip()
