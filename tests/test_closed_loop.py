@@ -2,33 +2,20 @@
 
 from __future__ import annotations
 
-import functools
 import itertools
 
 import numpy as np
 import pytest
+from paper_designs import make_design
 from scipy.linalg import expm
 
 import posc_env
 from posc_env import metrics
 from posc_env.closed_loop import ClosedLoop, simulate
-from posc_env.control import design, paper_design
 from posc_env.control.policy import ReferencePolicy
 from posc_env.errors import ValidationError
 from posc_env.rollout import rollout
 from posc_env.scenarios import paper
-
-
-@functools.cache
-def _cached(source, feedback):
-    sc = paper()
-    return design(sc, feedback=feedback) if source == "designed" else paper_design(sc, feedback)
-
-
-def make_design(scenario, source="designed", feedback="output"):
-    """Gains for the paper scenario (``posc_env.control.design`` / ``paper_design``), cached."""
-    assert scenario.name == "paper"
-    return _cached(source, feedback)
 
 
 @pytest.fixture(scope="module")

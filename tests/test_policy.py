@@ -3,36 +3,24 @@
 from __future__ import annotations
 
 import dataclasses
-import functools
 import time
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from paper_designs import make_design
 from scipy.integrate import solve_ivp
 
 import posc_env
 from posc_env.closed_loop import ClosedLoop
-from posc_env.control import design, paper_design
+from posc_env.control import design
 from posc_env.control.policy import ReferencePolicy, observer_matrices
 from posc_env.errors import ValidationError
 from posc_env.metrics import disagreement, positivity
 from posc_env.random_scenario import random_scenario
 from posc_env.rollout import rollout
 from posc_env.scenarios import paper
-
-
-@functools.cache
-def _cached(source, feedback):
-    sc = paper()
-    return design(sc, feedback=feedback) if source == "designed" else paper_design(sc, feedback)
-
-
-def make_design(scenario, source="designed", feedback="output"):
-    """Gains for the paper scenario (``posc_env.control.design`` / ``paper_design``), cached."""
-    assert scenario.name == "paper"
-    return _cached(source, feedback)
 
 
 @pytest.fixture(scope="module")
