@@ -182,6 +182,16 @@ class SharedLayout:
 # --- parameter sharing ----------------------------------------------------------------------------
 
 
+def checked_actions(actions: Any, num_envs: int, act_dim: int, who: str) -> Array:
+    """``actions`` as an array of shape (num_envs, act_dim), or a ValidationError naming ``who``."""
+    a = np.asarray(actions)
+    if a.shape != (num_envs, act_dim):
+        raise ValidationError(
+            f"{who}: actions have shape {a.shape}; expected ({num_envs}, {act_dim})"
+        )
+    return a
+
+
 class SharedPolicyVecEnv(VecEnv):
     """All agents of one or more env copies as the slots of one SB3 ``VecEnv``.
 
@@ -261,13 +271,9 @@ class SharedPolicyVecEnv(VecEnv):
         return self._obs.copy()
 
     def step_async(self, actions: np.ndarray) -> None:
-        a = np.asarray(actions)
-        if a.shape != (self.num_envs, self.layout.act_dim):
-            raise ValidationError(
-                f"SharedPolicyVecEnv: actions have shape {a.shape}; expected "
-                f"({self.num_envs}, {self.layout.act_dim})"
-            )
-        self._actions = a
+        self._actions = checked_actions(
+            actions, self.num_envs, self.layout.act_dim, "SharedPolicyVecEnv"
+        )
 
     def step_wait(self) -> tuple[Array, Array, Array, list[dict[str, Any]]]:
         if self._actions is None:

@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ValidationError
-from ..sb3 import SharedLayout, VecEnv, check_action_scale
+from ..sb3 import SharedLayout, VecEnv, check_action_scale, checked_actions
 from ..validation import Array, check_positive_scalar
 from .env import VectorPositiveConsensusEnv
 
@@ -114,13 +114,7 @@ class VectorSharedVecEnv(VecEnv):
         return np.concatenate(parts) if len(parts) > 1 else parts[0]
 
     def step_async(self, actions: np.ndarray) -> None:
-        a = np.asarray(actions)
-        if a.shape != (self.num_envs, self.layout.act_dim):
-            raise ValidationError(
-                f"sb3_vec_env: actions have shape {a.shape}; expected "
-                f"({self.num_envs}, {self.layout.act_dim})"
-            )
-        self._actions = a
+        self._actions = checked_actions(actions, self.num_envs, self.layout.act_dim, "sb3_vec_env")
 
     def step_wait(self) -> tuple[Array, Array, Array, list[dict[str, Any]]]:
         if self._actions is None:
