@@ -217,13 +217,23 @@ def save_run(
     model.save(save_dir / "model.zip")
     if isinstance(venv, VecNormalize):
         venv.save(str(save_dir / "vecnormalize.pkl"))
-    import stable_baselines3
-    import torch
-
     config = {
         "algo": algo,
         "mode": "shared",
         "run_name": run,
+        **provenance(args, algo, argv, int(model.num_timesteps), wall_time),
+    }
+    (save_dir / "config.json").write_text(json.dumps(config, indent=2) + "\n")
+    return config
+
+
+def provenance(args: Any, algo: str, argv: Any, total: int, wall: float) -> dict[str, Any]:
+    """What a checkpoint's config.json records besides its mode: the arguments, the env, the
+    command, the commit, the library versions and the wall time."""
+    import stable_baselines3
+    import torch
+
+    return {
         "args": dataclasses.asdict(args),
         "env": env_kwargs(args),
         "train_disturbances": disturbances(args.disturbance, args.n_envs),
@@ -237,12 +247,10 @@ def save_run(
             "torch": torch.__version__,
             "numpy": np.__version__,
         },
-        "total_timesteps": int(model.num_timesteps),
-        "wall_time_s": round(wall_time, 2),
-        "fps": round(model.num_timesteps / max(wall_time, 1e-9), 1),
+        "total_timesteps": int(total),
+        "wall_time_s": round(wall, 2),
+        "fps": round(total / max(wall, 1e-9), 1),
     }
-    (save_dir / "config.json").write_text(json.dumps(config, indent=2) + "\n")
-    return config
 
 
 def default_save_dir(args: Any, algo: str) -> Path:
@@ -327,31 +335,13 @@ def train_independent(
         if args.normalize:
             venvs[a].save(str(sub / "vecnormalize.pkl"))
         total += int(models[a].num_timesteps)
-    import stable_baselines3
-    import torch
-
     config = {
         "algo": algo,
         "mode": "independent",
         "agents": list(agents),
         "rounds": rounds,
         "run_name": run_name(args, algo),
-        "args": dataclasses.asdict(args),
-        "env": env_kwargs(args),
-        "train_disturbances": dists,
-        "action_scale": args.action_scale,
-        "normalize": bool(args.normalize),
-        "command": "python -m train." + algo + (" " + " ".join(argv) if argv else ""),
-        "git": git_commit(),
-        "versions": {
-            "posc_env": posc_env.__version__,
-            "stable_baselines3": stable_baselines3.__version__,
-            "torch": torch.__version__,
-            "numpy": np.__version__,
-        },
-        "total_timesteps": total,
-        "wall_time_s": round(wall, 2),
-        "fps": round(total / max(wall, 1e-9), 1),
+        **provenance(args, algo, argv, total, wall),
     }
     (save_dir / "config.json").write_text(json.dumps(config, indent=2) + "\n")
     print(f"{algo} independent seed {args.seed}: {total} steps in {wall:.1f} s -> {save_dir}")
