@@ -182,6 +182,14 @@ class SharedLayout:
 # --- parameter sharing ----------------------------------------------------------------------------
 
 
+def slot_seeds(seed: int | None, num_envs: int, n_agents: int) -> list[int]:
+    """Seeds of every slot for the next reset: all agents of env copy c share ``seed + c``
+    (``seed=None`` draws one fresh seed, as SB3's own VecEnvs do)."""
+    if seed is None:
+        seed = int(np.random.default_rng().integers(0, np.iinfo(np.uint32).max))
+    return [seed + k // n_agents for k in range(num_envs)]
+
+
 def checked_actions(actions: Any, num_envs: int, act_dim: int, who: str) -> Array:
     """``actions`` as an array of shape (num_envs, act_dim), or a ValidationError naming ``who``."""
     a = np.asarray(actions)
@@ -250,9 +258,7 @@ class SharedPolicyVecEnv(VecEnv):
     # --- VecEnv API ---------------------------------------------------------------------------
 
     def seed(self, seed: int | None = None) -> Sequence[int | None]:
-        if seed is None:
-            seed = int(np.random.default_rng().integers(0, np.iinfo(np.uint32).max))
-        self._seeds = [seed + k // self.n_agents for k in range(self.num_envs)]
+        self._seeds = slot_seeds(seed, self.num_envs, self.n_agents)
         return self._seeds
 
     def reset(self) -> Array:

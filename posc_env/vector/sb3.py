@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ValidationError
-from ..sb3 import SharedLayout, VecEnv, check_action_scale, checked_actions
+from ..sb3 import SharedLayout, VecEnv, check_action_scale, checked_actions, slot_seeds
 from ..validation import Array, check_positive_scalar
 from .env import VectorPositiveConsensusEnv
 
@@ -89,9 +89,7 @@ class VectorSharedVecEnv(VecEnv):
         return out.reshape(E * self.n_agents, self.layout.obs_dim)
 
     def seed(self, seed: int | None = None) -> Sequence[int | None]:
-        if seed is None:
-            seed = int(np.random.default_rng().integers(0, np.iinfo(np.uint32).max))
-        self._seeds = [seed + k // self.n_agents for k in range(self.num_envs)]
+        self._seeds = slot_seeds(seed, self.num_envs, self.n_agents)
         return self._seeds
 
     def reset(self) -> Array:
