@@ -196,6 +196,92 @@ def test_errors():
         venv.reset(seed="x")
 
 
+def _snapshot(out):
+    """Deep copies of every array in a step's (or reset's) results."""
+    if isinstance(out, dict):
+        return {k: _snapshot(v) for k, v in out.items()}
+    if isinstance(out, tuple):
+        return tuple(_snapshot(v) for v in out)
+    return np.array(out, copy=True)
+
+
+def _assert_same(a, b):
+    if isinstance(a, dict):
+        assert a.keys() == b.keys()
+        for k in a:
+            _assert_same(a[k], b[k])
+    elif isinstance(a, tuple):
+        for x, y in zip(a, b, strict=True):
+            _assert_same(x, y)
+    else:
+        np.testing.assert_array_equal(a, b)
+
+
+def test_returned_arrays_are_never_overwritten():
+    # The env reuses its large per-step arrays (vector/buffers.py) only once nothing refers to
+    # them: results held by the caller, views into them and memoryviews stay as returned.
+    venv = vector_env(3, max_cycles=5)
+    rng = np.random.default_rng(1)
+    held = [venv.reset(seed=0)]
+    for _ in range(13):  # two auto-resets: final_obs / final_info held too
+        held.append(venv.step(_actions(rng, venv, 50.0)))
+    snaps = [_snapshot(out) for out in held]
+    views = [out[0][:, 2] for out in held]
+    mviews = [memoryview(out[0]) for out in held]
+    del held
+    for _ in range(20):
+        venv.step(_actions(rng, venv, 50.0))
+    for snap, view, mv in zip(snaps, views, mviews, strict=True):
+        np.testing.assert_array_equal(view, snap[0][:, 2])
+        np.testing.assert_array_equal(np.asarray(mv), snap[0])
+    held = [venv.step(_actions(rng, venv, 50.0)) for _ in range(8)]
+    snaps = [_snapshot(out) for out in held]
+    for _ in range(10):
+        venv.step(_actions(rng, venv, 50.0))
+    _assert_same(tuple(held), tuple(snaps))
+
+
+def test_dropped_results_free_their_arrays_for_reuse():
+    venv = vector_env(16, max_cycles=1000)
+    venv.reset(seed=0)
+    a = np.zeros((16, 8, 1))
+    obs_at, x_at = set(), set()
+    for _ in range(30):
+        obs, _, _, _, infos = venv.step(a)  # the previous step's results are dropped here
+        obs_at.add(obs.__array_interface__["data"][0])
+        x_at.add(infos["x"].__array_interface__["data"][0])
+    assert len(obs_at) <= 3 and len(x_at) <= 3
+
+
+def test_buffer_pool():
+    from posc_env.vector.buffers import BufferPool
+
+    pool = BufferPool((4, 3), np.float32, size=2)
+    a = pool.take()
+    assert a.shape == (4, 3) and a.dtype == np.float32
+    address = a.__array_interface__["data"][0]
+    del a
+    b = pool.take()  # released: handed out again
+    assert b.__array_interface__["data"][0] == address
+    c = pool.take()  # b is held: another one
+    assert not np.shares_memory(b, c) and len(pool) == 2
+    view = c.T[1:]
+    del c
+    d = pool.take()  # a view keeps c in use; both kept arrays are busy: a fresh one, not kept
+    assert not np.shares_memory(d, view) and not np.shares_memory(d, b) and len(pool) == 2
+    del view, d
+    assert np.shares_memory(pool.take(), pool._bufs[1])
+
+
+def test_feature_rows():
+    venv = vector_env(2)
+    _, infos = venv.reset(seed=0)
+    rows = venv.feature_rows(1, "x")  # agent_2: states 3..5 of the stacked x
+    np.testing.assert_array_equal(venv.features()[rows].T, infos["x"][:, 3:6])
+    with pytest.raises(ValidationError, match=r"feature_rows: no rows for 'degree'; known parts"):
+        venv.feature_rows(0, "degree")
+
+
 # --- the batched reference policy ----------------------------------------------------------------
 
 

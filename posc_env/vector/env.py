@@ -35,7 +35,8 @@ clipped"]
 
 Copies run on the last axis internally (a state is a ``(sum n_i, E)`` array and a step is a few
 matrix products for all copies at once), so the returned arrays are views whose copies axis is
-the fastest in memory; they are fresh every step and never modified afterwards. Use
+the fastest in memory; they are never modified after they are returned (arrays of past steps
+are reused only once nothing refers to them, see :mod:`posc_env.vector.buffers`). Use
 ``np.ascontiguousarray`` where C order matters.
 
 Automatic reset (gymnasium's "same-step" mode): when a copy's episode ends (truncation after
@@ -71,6 +72,7 @@ from ..env import PositiveConsensusEnv
 from ..errors import ValidationError
 from ..topology import TIME_TOL, ExplicitSwitching, PeriodicSwitching
 from ..validation import Array, as_vector, check_initial
+from .buffers import BufferPool
 
 __all__ = ["VectorPositiveConsensusEnv", "vector_env"]
 
@@ -79,6 +81,8 @@ KRON_UP_TO = 256
 #: Above this many agents the generator and the neighbour terms use sparse Laplacians: the
 #: consensus exponential is applied by uniformisation (no dense N x N matrix, no eigh).
 SPARSE_GRAPH_ABOVE = 128
+#: Most runs of consecutive same-order agents reduced run by run (see ``_build_min_plan``).
+MIN_RUNS = 8
 #: Uniformisation: each sub-step has mu * s * max degree at most this, and the Poisson tail
 #: left out of the series is below ``UNIFORM_TAIL`` (relative).
 UNIFORM_RATE = 4.0
@@ -214,12 +218,7 @@ class VectorPositiveConsensusEnv:
             Ck = eng.C
             self._CL = [np.vstack([Ck, (np.kron(Ln, np.eye(self.l)) @ Ck)]) for Ln in self._Lneg]
         self._deg = np.stack([g.degrees for g in sc.graphs], axis=1)  # (N, n_graphs)
-        # Per agent, its state rows padded to the largest order by repeating the last one
-        # (the most negative component is then a plain min over the first axis).
-        nmax = int(eng.n.max())
-        last = eng.x_start[1:] - 1
-        self._viol_rows = np.minimum(eng.x_start[:-1][None, :] + np.arange(nmax)[:, None], last)
-        self._viol_shape = (nmax, N, E)
+        self._build_min_plan()
         self._zero_ne = np.zeros((N, E))
         self._zero_ne.setflags(write=False)
         self._zero_eq = np.zeros((E, self.q))
@@ -242,8 +241,10 @@ class VectorPositiveConsensusEnv:
 
         ``Z`` (rows, E) holds, for every copy, the stacked state ``x``, the input ``u`` that
         drives the next step, the generator ``W`` (rows ``(j, i)``: component j of agent i),
-        and what the observations need: ``y``, ``C0 w_i``, the neighbourhood terms, the degrees
-        and a zero row. Every observation entry is one row of ``Z``.
+        and what the observations need: ``y``, ``C0 w_i`` and the neighbourhood terms. The
+        observations are gathered from a float32 staging array: the rows of ``Z`` they read
+        (cast each step), then the degrees (rewritten only when the graph changes) and a zero
+        row for the padding.
         """
         env, eng = self.env, self.engine
         N, n0, l, S, M = self.N, self.n0, self.l, self.S, self.M
@@ -252,15 +253,14 @@ class VectorPositiveConsensusEnv:
         sizes = [("u", M), ("x", S)]  # adjacent: one product [Ad, Bd] @ [u; x]
         if self._gen:
             sizes += [("w", n0 * N), ("c0w", l * N)]
-        sizes += [("y", N * l), ("nb", N * l), ("deg", N), ("zero", 1)]
+        sizes += [("y", N * l), ("nb", N * l)]
         for key, size in sizes:
             blocks[key] = (r, size)
             r += size
         self._blocks = blocks
         self._sl = {k: slice(a, a + b) for k, (a, b) in blocks.items()}
         self._n_rows = r
-        zero = blocks["zero"][0]
-        self._zero_row = zero
+        deg, zero = r, r + N  # staging-only rows, numbered after Z's
         sizes_obs = [env.observation_space(a).shape[0] for a in self.possible_agents]
         self.obs_dim = D = int(max(sizes_obs))
         gidx = np.full((N, D), zero, dtype=np.intp)
@@ -271,7 +271,7 @@ class VectorPositiveConsensusEnv:
                 "x": blocks["x"][0] + np.arange(eng.x_start[i], eng.x_start[i + 1]),
                 "y": blocks["y"][0] + i * l + np.arange(l),
                 "neighbours": blocks["nb"][0] + i * l + np.arange(l),
-                "degree": np.array([blocks["deg"][0] + i]),
+                "degree": np.array([deg + i]),
             }
             if self._gen:
                 rows["w"] = blocks["w"][0] + np.arange(n0) * N + i
@@ -280,17 +280,73 @@ class VectorPositiveConsensusEnv:
                 gidx[i, sl] = rows[key]
             rows_of.append(rows)
         self._rows_of = rows_of
-        self._gidx = gidx.ravel() - M  # into Z[M:], the rows after u
+        # Staging: the Z rows read, in runs of consecutive rows, then degrees and zero.
+        used = np.unique(gidx[gidx < r])
+        n_used = len(used)
+        cuts = np.flatnonzero(np.diff(used) != 1) + 1
+        starts, stops = np.r_[0, cuts], np.r_[cuts, n_used]
+        self._stage_runs = [
+            (slice(used[a], used[b - 1] + 1), slice(a, b))
+            for a, b in zip(starts, stops, strict=True)
+        ]
+        stage_of = np.full(zero + 1, -1, dtype=np.intp)
+        stage_of[used] = np.arange(n_used)
+        stage_of[deg:] = n_used + np.arange(N + 1)
+        self._gidx = stage_of[gidx.ravel()]
+        self._stage = np.zeros((n_used + N + 1, self.num_envs), dtype=np.float32)
+        self._stage_deg = slice(n_used, n_used + N)
+        self._stage_graph: int | None = None  # the graph whose degrees the staging holds
+        # Per-step arrays, reused once the caller has let go of them (buffers.py).
+        self._zpool = BufferPool((r, self.num_envs), np.float64)
+        self._obs_pool = BufferPool((N * D, self.num_envs), np.float32)
         self.observation_mask = np.arange(D)[None, :] < np.array(sizes_obs)[:, None]
 
     def feature_rows(self, agent: int, part: str) -> Array:
-        """Rows of the internal feature buffer holding ``part`` of agent ``agent``'s
-        observation (``part`` a key of ``env.observation_layout``)."""
-        return self._rows_of[agent][part]
+        """Rows of :meth:`features` holding ``part`` of agent ``agent``'s observation
+        (``"x"``, ``"y"``, ``"neighbours"``, and with the generator ``"w"`` and ``"c0w"``; the
+        degree is no row: it is ``scenario.graphs[infos["graph"]].degrees``)."""
+        rows = self._rows_of[agent]
+        if part == "degree" or part not in rows:
+            known = sorted(k for k in rows if k != "degree")
+            raise ValidationError(f"feature_rows: no rows for {part!r}; known parts: {known}")
+        return rows[part]
 
     def observation_layout(self, agent: str) -> dict[str, slice]:
         """Where each part sits in ``agent``'s observation (as the ParallelEnv's)."""
         return self.env.observation_layout(agent)
+
+    def _build_min_plan(self) -> None:
+        """How :meth:`_agent_min` reduces the state rows of each agent.
+
+        Consecutive agents of one order n hold consecutive rows: a run of k of them is a
+        (k, n, E) block, reduced in one call with no copy. With many runs (interleaved orders)
+        the rows are instead gathered, padded to the largest order by repeating each agent's
+        last row, and reduced over the first axis.
+        """
+        eng, N, E = self.engine, self.N, self.num_envs
+        st, n = eng.x_start, eng.n
+        cuts = np.r_[0, np.flatnonzero(np.diff(n)) + 1, N]
+        self._min_runs: list[tuple[slice, slice, tuple[int, int, int]]] | None = [
+            (slice(st[a], st[b]), slice(a, b), (b - a, int(n[a]), E))
+            for a, b in itertools.pairwise(cuts.tolist())
+        ]
+        if len(self._min_runs) > MIN_RUNS:
+            self._min_runs = None
+            nmax = int(n.max())
+            rows = np.minimum(st[:-1][None, :] + np.arange(nmax)[:, None], st[1:] - 1)
+            self._min_rows = rows.ravel()
+            self._min_shape = (nmax, N, E)
+            self._min_buf = np.empty((nmax * N, E))
+
+    def _agent_min(self, X: Array) -> Array:
+        """Smallest state component of each agent: (N, E), a fresh array."""
+        if self._min_runs is None:
+            rows = np.take(X, self._min_rows, axis=0, out=self._min_buf, mode="clip")
+            return rows.reshape(self._min_shape).min(axis=0)
+        out = np.empty((self.N, self.num_envs))
+        for rows, agents, shape in self._min_runs:
+            X[rows].reshape(shape).min(axis=1, out=out[agents])
+        return out
 
     # --- randomness ----------------------------------------------------------------------------
 
@@ -354,6 +410,7 @@ class VectorPositiveConsensusEnv:
         self._clipped = self._noclip
         self._new_episodes(np.arange(E), opts)
         self._sync: int | None = 0
+        self._share_pattern()
         self._ready = True
         obs, infos, _, _ = self._observe()
         return obs, infos
@@ -431,6 +488,8 @@ class VectorPositiveConsensusEnv:
         w_default = np.array(sc.w0, dtype=float)
         x0_default = w_default.mean(axis=0)
         W3 = self._w3(Z) if self._gen else None
+        if self._x0.shape[1] != self.num_envs:  # shared: one column per copy again
+            self._x0 = np.repeat(self._x0, self.num_envs, axis=1)
         xs = np.empty((S, len(copies)))
         for j, c in enumerate(copies):
             rng = self._np_randoms[c]
@@ -449,6 +508,13 @@ class VectorPositiveConsensusEnv:
             self._next[c] = sched.next_switch(0.0)
         Z[self._sl["x"], copies] = xs
         self._k[copies] = 0
+
+    def _share_pattern(self) -> None:
+        """Keep one pattern state column while every copy has the same one (copies in step
+        from one initial pattern state: the common case), and step it alone."""
+        x0 = self._x0
+        if self._sync is not None and x0.shape[1] > 1 and bool((x0 == x0[:, :1]).all()):
+            self._x0 = x0[:, :1].copy()
 
     def _w3(self, Z: Array) -> Array:
         """The generator block of ``Z`` as a (n0, N, E) view."""
@@ -475,7 +541,7 @@ class VectorPositiveConsensusEnv:
             raise ValidationError("step() called before reset()")
         Zo = self._Z
         self._put_actions(actions, Zo)
-        Z = np.empty_like(Zo)
+        Z = self._zpool.take()
         X = Z[self._sl["x"]]
         ux = Zo[: self.M + self.S]
         if self.engine.sparse:
@@ -497,8 +563,7 @@ class VectorPositiveConsensusEnv:
         E, N = self.num_envs, self.N
         if self._sync is not None and dead is self._no_dead:  # the common step: no arrays
             any_done = self._sync >= self.max_cycles
-            trunc = np.full(E, any_done)
-            done = trunc
+            trunc = done = np.ones(E, dtype=bool) if any_done else self._no_dead
         else:
             if self._sync is not None:
                 trunc = np.full(E, self._sync >= self.max_cycles) & ~dead
@@ -513,12 +578,15 @@ class VectorPositiveConsensusEnv:
             terms = truncs = self._false_en
         if any_done:
             copies = np.flatnonzero(done)
-            self._Z = self._Z.copy()  # the final infos are views of the old one
+            Z = self._zpool.take()  # the final infos are views of the old one
+            np.copyto(Z, self._Z)
+            self._Z = Z
             self._clipped = self._clipped.copy()
             self._clipped[:, copies] = False
             self._new_episodes(copies, [(None, None)] * E)  # as parallel_env.reset()
             k0 = int(self._k[0])
             self._sync = k0 if bool((self._k == k0).all()) else None
+            self._share_pattern()
             new_obs, new_infos, _, _ = self._observe()
             new_infos["final_obs"] = obs
             new_infos["_final_obs"] = done
@@ -551,7 +619,7 @@ class VectorPositiveConsensusEnv:
         U = Z[self._sl["u"]]
         np.copyto(U, flat.T)
         b = self.action_bound
-        if U.max() <= b and U.min() >= -b:  # finite and in range (NaN fails both)
+        if flat.max() <= b and flat.min() >= -b:  # finite and in range (NaN fails both)
             self._clipped = self._noclip
             return
         bad = ~np.isfinite(U)
@@ -764,16 +832,14 @@ class VectorPositiveConsensusEnv:
             Y[...] = eng.C @ X
         else:
             np.matmul(eng.C, X, out=Y)
-        y0 = self._C0 @ self._x0  # (l, E)
+        y0 = self._C0 @ self._x0  # (l, E), or (l, 1) when shared
         if self._gen:
             np.matmul(self._C0, Z[sl["w"]].reshape(self.n0, -1), out=Z[sl["c0w"]].reshape(l, -1))
-        deg = Z[sl["deg"]]
         if uniform:
             if self._sparse_graph:
                 nb[...] = (self._Lneg[g] @ Y.reshape(N, l * E)).reshape(N * l, E)
             elif eng.sparse:
                 np.matmul(self._Lneg[g], Y.reshape(N, l * E), out=nb.reshape(N, l * E))
-            deg[...] = self._deg[:, g : g + 1]
         else:
             Yg = Y.reshape(N, l, E)
             nb3 = nb.reshape(N, l, E)
@@ -781,9 +847,19 @@ class VectorPositiveConsensusEnv:
                 cols = np.flatnonzero(graphs == g)
                 part = self._Lneg[g] @ Yg[:, :, cols].reshape(N, -1)
                 nb3[:, :, cols] = part.reshape(N, l, len(cols))
-            deg[...] = self._deg[:, graphs]
-        Z[self._zero_row] = 0.0
-        obs = Z[self.M :].astype(np.float32)[self._gidx].T.reshape(E, N, self.obs_dim)
+        stage = self._stage
+        for rows, srows in self._stage_runs:
+            np.copyto(stage[srows], Z[rows])
+        if not uniform:
+            stage[self._stage_deg] = self._deg[:, graphs]
+            self._stage_graph = None
+        elif self._stage_graph != g:
+            stage[self._stage_deg] = self._deg[:, g : g + 1]
+            self._stage_graph = g
+        # Gather (indices valid by construction: mode="clip" skips the check); the
+        # observations are a transposed view of a pooled array.
+        gathered = np.take(stage, self._gidx, axis=0, out=self._obs_pool.take(), mode="clip")
+        obs = gathered.T.reshape(E, N, self.obs_dim)
         err = Y.reshape(N, l, E) - y0[None]
         if l == 1:
             r = err[:, 0, :] ** 2
@@ -793,7 +869,7 @@ class VectorPositiveConsensusEnv:
             viol = self._zero_ne
             dead = self._no_dead
         else:
-            viol = X[self._viol_rows.ravel()].reshape(self._viol_shape).min(axis=0)
+            viol = self._agent_min(X)
             np.negative(viol, out=viol)
             np.maximum(viol, 0.0, out=viol)
             if self.positivity == "terminate":
@@ -819,7 +895,7 @@ class VectorPositiveConsensusEnv:
             "t": t,
             "x": X.T,
             "y": Y.reshape(N, l, E).transpose(2, 0, 1),
-            "y0": y0.T,
+            "y0": y0.T if y0.shape[1] == E else np.broadcast_to(y0.T, (E, l)),
             "e": err.transpose(2, 0, 1),
             "d": d,
             "graph": graphs.copy(),

@@ -1,0 +1,70 @@
+"""Reuse of large per-step arrays once nothing refers to them any more.
+
+A batched step allocates a few arrays of several hundred kB (the state/feature array, the
+observations). Fresh arrays of that size come from new pages, and on small or virtual machines
+the page faults cost as much as the step's arithmetic (measured: 330 against 180 us per step
+for 1024 copies of the paper scenario). :class:`BufferPool` hands out an array again only when
+no other object refers to it -- no returned observation, no view in an ``infos`` dict, no
+tensor made from it -- so arrays the caller still holds are never overwritten, and the
+common loop (the previous step's results dropped) runs on two or three arrays.
+"""
+
+from __future__ import annotations
+
+import sys
+from typing import Any
+
+import numpy as np
+
+__all__ = ["BufferPool"]
+
+
+def _idle_refcount() -> int:
+    """References to a pooled array that nobody else holds, as :meth:`BufferPool.take` counts
+    them (the list's own, the indexing temporary, ``getrefcount``'s argument)."""
+    bufs = [np.empty(1)]
+    return sys.getrefcount(bufs[0])
+
+
+#: What ``sys.getrefcount(bufs[i])`` reads for an array held only by the pool's list.
+_IDLE = _idle_refcount()
+
+
+class BufferPool:
+    """Arrays of one shape and dtype, reused once unreferenced.
+
+    Parameters
+    ----------
+    shape : tuple of int
+    dtype : numpy dtype
+    size : int
+        Most arrays kept; when all are in use, :meth:`take` returns a fresh array that is not
+        kept (the caller's, as ``np.empty``'s).
+
+    Notes
+    -----
+    A numpy view keeps its base array referenced (``view.base``), and so do the objects that
+    share its memory (``memoryview``, ``torch.from_numpy``), so an array is free exactly when
+    its reference count is the pool's own. Reused arrays hold stale values, like ``np.empty``.
+    """
+
+    def __init__(self, shape: tuple[int, ...], dtype: Any = float, size: int = 4) -> None:
+        self.shape = tuple(shape)
+        self.dtype = np.dtype(dtype)
+        self.size = size
+        self._bufs: list[np.ndarray] = []
+
+    def take(self) -> np.ndarray:
+        """An array of the pool's shape that no one else refers to (contents unspecified)."""
+        bufs = self._bufs
+        for i in range(len(bufs)):
+            if sys.getrefcount(bufs[i]) == _IDLE:
+                return bufs[i]
+        buf = np.empty(self.shape, self.dtype)
+        if len(bufs) < self.size:
+            bufs.append(buf)
+        return buf
+
+    def __len__(self) -> int:
+        """Arrays kept so far."""
+        return len(self._bufs)
