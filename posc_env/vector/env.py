@@ -200,8 +200,7 @@ class VectorPositiveConsensusEnv:
         h = self.dt
         self._mats = eng.agent_matrices(h)
         self._P = eng.pattern_matrix(h)
-        Ad, Bd = self._mats[0], self._mats[1]
-        self._BA = sp.hstack([Bd, Ad], format="csr") if eng.sparse else np.hstack([Bd, Ad])
+        self._products = self._plan_products(self._mats[0], self._mats[1])
         self._C0 = sc.pattern.C0
         self._sparse_graph = N > SPARSE_GRAPH_ABOVE
         if self._sparse_graph:
@@ -240,17 +239,20 @@ class VectorPositiveConsensusEnv:
         """Rows of the state/feature array ``Z`` and where each observation entry reads from.
 
         ``Z`` (rows, E) holds, for every copy, the stacked state ``x``, the input ``u`` that
-        drives the next step, the generator ``W`` (rows ``(j, i)``: component j of agent i),
-        and what the observations need: ``y``, ``C0 w_i`` and the neighbourhood terms. The
-        observations are gathered from a float32 staging array: the rows of ``Z`` they read
-        (cast each step), then the degrees (rewritten only when the graph changes) and a zero
-        row for the padding.
+        drives the next step (in two blocks around ``x``, see :meth:`_plan_products`), the
+        generator ``W`` (rows ``(j, i)``: component j of agent i), and what the observations
+        need: ``y``, ``C0 w_i`` and the neighbourhood terms. The observations are gathered from
+        a float32 staging array: the rows of ``Z`` they read (cast each step), then the degrees
+        (rewritten only when the graph changes) and a zero row for the padding.
         """
         env, eng = self.env, self.engine
         N, n0, l, S, M = self.N, self.n0, self.l, self.S, self.M
         blocks: dict[str, tuple[int, int]] = {}
         r = 0
-        sizes = [("u", M), ("x", S)]  # adjacent: one product [Ad, Bd] @ [u; x]
+        # Inputs of agents [0, h) before the states, those of [h, N) after (_plan_products).
+        self._split = h = self._agent_split()
+        M1 = int(eng.u_start[h])
+        sizes = [("u", M1), ("x", S), ("u2", M - M1)]
         if self._gen:
             sizes += [("w", n0 * N), ("c0w", l * N)]
         sizes += [("y", N * l), ("nb", N * l)]
@@ -314,6 +316,39 @@ class VectorPositiveConsensusEnv:
     def observation_layout(self, agent: str) -> dict[str, slice]:
         """Where each part sits in ``agent``'s observation (as the ParallelEnv's)."""
         return self.env.observation_layout(agent)
+
+    def _agent_split(self) -> int:
+        """The agent h at which the dense state update splits in two products (N: none)."""
+        eng = self.engine
+        if eng.sparse or self.N < 2:
+            return self.N
+        n, m = np.cumsum(eng.n)[:-1], np.cumsum(eng.m)[:-1]
+        S, M = self.S, self.M
+        cost = n * (m + n) + (S - n) * (M - m + S - n)  # multiply-adds per copy
+        h = int(np.argmin(cost))
+        return h + 1 if cost[h] < S * (M + S) * 0.75 else self.N
+
+    def _plan_products(self, Ad: Any, Bd: Any) -> list[tuple[Any, slice, slice]]:
+        """``x+ = Ad x + Bd u`` as [(matrix, rows of Z read, rows of Z written)].
+
+        ``Ad`` and ``Bd`` are block diagonal (one block per agent). One stacked product
+        ``[Bd, Ad] @ [u; x]`` multiplies mostly zeros; with the inputs of agents [0, h) stored
+        before the states and those of [h, N) after them, each half is one product of its own
+        blocks, ``[Bd1, Ad1] @ [u1; x1]`` and ``[Ad2, Bd2] @ [x2; u2]``, about half the work,
+        and the stacked state stays one block of rows.
+        """
+        sl, eng = self._sl, self.engine
+        u, x, u2 = sl["u"], sl["x"], sl["u2"]
+        if self._split == self.N:
+            BA = sp.hstack([Bd, Ad], format="csr") if eng.sparse else np.hstack([Bd, Ad])
+            return [(BA, slice(u.start, x.stop), x)]
+        n1, m1 = int(eng.x_start[self._split]), u.stop - u.start
+        first = np.hstack([Bd[:n1, :m1], Ad[:n1, :n1]])
+        second = np.hstack([Ad[n1:, n1:], Bd[n1:, m1:]])
+        return [
+            (first, slice(u.start, x.start + n1), slice(x.start, x.start + n1)),
+            (second, slice(x.start + n1, u2.stop), slice(x.start + n1, x.stop)),
+        ]
 
     def _build_min_plan(self) -> None:
         """How :meth:`_agent_min` reduces the state rows of each agent.
@@ -543,11 +578,11 @@ class VectorPositiveConsensusEnv:
         self._put_actions(actions, Zo)
         Z = self._zpool.take()
         X = Z[self._sl["x"]]
-        ux = Zo[: self.M + self.S]
-        if self.engine.sparse:
-            X[...] = self._BA @ ux
-        else:
-            np.matmul(self._BA, ux, out=X)
+        for mat, src, dst in self._products:
+            if self.engine.sparse:
+                Z[dst] = mat @ Zo[src]
+            else:
+                np.matmul(mat, Zo[src], out=Z[dst])
         if not self.disturbance.is_zero:
             self._disturb(Zo, X)
         if self._gen:
@@ -616,12 +651,12 @@ class VectorPositiveConsensusEnv:
         flat = a.reshape(E, N * D)
         if self._u_pad:
             flat = flat[:, self._u_cols]
-        U = Z[self._sl["u"]]
-        np.copyto(U, flat.T)
         b = self.action_bound
         if flat.max() <= b and flat.min() >= -b:  # finite and in range (NaN fails both)
+            self._set_inputs(Z, flat.T)
             self._clipped = self._noclip
             return
+        U = flat.T.astype(np.float64)
         bad = ~np.isfinite(U)
         if bad.any():
             r, c = np.argwhere(bad)[0]
@@ -632,7 +667,21 @@ class VectorPositiveConsensusEnv:
             )
         over = np.abs(U) > b
         np.clip(U, -b, b, out=U)
+        self._set_inputs(Z, U)
         self._clipped = np.logical_or.reduceat(over, self.engine.u_start[:-1], axis=0)
+
+    def _set_inputs(self, Z: Array, U: Array) -> None:
+        """Write the stacked inputs ``U`` (M, E) into their two blocks of ``Z``."""
+        u, u2 = self._sl["u"], self._sl["u2"]
+        m1 = u.stop - u.start
+        np.copyto(Z[u], U[:m1])
+        if u2.stop > u2.start:
+            np.copyto(Z[u2], U[m1:])
+
+    def _inputs(self, Z: Array) -> Array:
+        """The stacked inputs (M, E) held in ``Z``."""
+        u, u2 = self._sl["u"], self._sl["u2"]
+        return np.concatenate([Z[u], Z[u2]]) if u2.stop > u2.start else Z[u]
 
     def _groups(self) -> list[tuple[int, Any]]:
         """Copies that share their step index: [(k, columns)] (columns None = all)."""
@@ -659,7 +708,7 @@ class VectorPositiveConsensusEnv:
             # A breakpoint inside the step: redo these copies piece by piece.
             sel = slice(None) if cols is None else cols
             x = Zo[self._sl["x"]][:, sel]
-            u = Zo[self._sl["u"]][:, sel]
+            u = self._inputs(Zo)[:, sel]
             edges = [t, *cuts, t + h]
             for a, b in itertools.pairwise(edges):
                 if b - a <= TIME_TOL * max(1.0, abs(b)):
@@ -882,7 +931,8 @@ class VectorPositiveConsensusEnv:
         r *= -self.dt  # bitwise -(|e|^2 + weight v^2) dt, as the ParallelEnv
         h = self.dt
         if self._sync is not None:
-            t = np.full(E, self._sync * h)
+            t = np.empty(E)
+            t.fill(self._sync * h)
             if self.disturbance.is_zero:
                 d = self._zero_eq
             else:
@@ -895,7 +945,7 @@ class VectorPositiveConsensusEnv:
             "t": t,
             "x": X.T,
             "y": Y.reshape(N, l, E).transpose(2, 0, 1),
-            "y0": y0.T if y0.shape[1] == E else np.broadcast_to(y0.T, (E, l)),
+            "y0": y0.T if y0.shape[1] == E else np.repeat(y0.T, E, axis=0),
             "e": err.transpose(2, 0, 1),
             "d": d,
             "graph": graphs.copy(),
