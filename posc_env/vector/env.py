@@ -76,6 +76,9 @@ from .buffers import BufferPool
 
 __all__ = ["VectorPositiveConsensusEnv", "vector_env"]
 
+# The reductions of the hot path, called without ndarray.min/max's Python wrapper.
+_min, _max = np.minimum.reduce, np.maximum.reduce
+
 #: Generators with n0 * N up to this are stepped with one dense kron(e^{A0 h}, e^{-mu L h}).
 KRON_UP_TO = 256
 #: Above this many agents the generator and the neighbour terms use sparse Laplacians: the
@@ -213,9 +216,7 @@ class VectorPositiveConsensusEnv:
             small = self.n0 * N <= KRON_UP_TO
             self._K = [np.kron(self._P, G) if small else None for G in self._G]
             self._Lneg = [-lap for lap in eng.laplacians]
-        if not eng.sparse and not self._sparse_graph:  # [C; -(L (x) I_l) C]: y and nb
-            Ck = eng.C
-            self._CL = [np.vstack([Ck, (np.kron(Ln, np.eye(self.l)) @ Ck)]) for Ln in self._Lneg]
+        self._output_products = self._plan_outputs()
         self._deg = np.stack([g.degrees for g in sc.graphs], axis=1)  # (N, n_graphs)
         self._build_min_plan()
         self._zero_ne = np.zeros((N, E))
@@ -350,6 +351,21 @@ class VectorPositiveConsensusEnv:
             (second, slice(x.start + n1, u2.stop), slice(x.start + n1, x.stop)),
         ]
 
+    def _plan_outputs(self) -> list[tuple[Any, slice, slice]]:
+        """``y = C x`` as [(block of C, rows of Z read, rows written)], split as the state
+        update (:meth:`_plan_products`); dense engines only."""
+        eng, sl = self.engine, self._sl
+        if eng.sparse:
+            return []
+        x, y = sl["x"], sl["y"]
+        if self._split == self.N:
+            return [(eng.C, x, y)]
+        n1, p1 = int(eng.x_start[self._split]), self._split * self.l
+        return [
+            (eng.C[:p1, :n1], slice(x.start, x.start + n1), slice(y.start, y.start + p1)),
+            (eng.C[p1:, n1:], slice(x.start + n1, x.stop), slice(y.start + p1, y.stop)),
+        ]
+
     def _build_min_plan(self) -> None:
         """How :meth:`_agent_min` reduces the state rows of each agent.
 
@@ -380,7 +396,7 @@ class VectorPositiveConsensusEnv:
             return rows.reshape(self._min_shape).min(axis=0)
         out = np.empty((self.N, self.num_envs))
         for rows, agents, shape in self._min_runs:
-            X[rows].reshape(shape).min(axis=1, out=out[agents])
+            _min(X[rows].reshape(shape), axis=1, out=out[agents])
         return out
 
     # --- randomness ----------------------------------------------------------------------------
@@ -652,7 +668,7 @@ class VectorPositiveConsensusEnv:
         if self._u_pad:
             flat = flat[:, self._u_cols]
         b = self.action_bound
-        if flat.max() <= b and flat.min() >= -b:  # finite and in range (NaN fails both)
+        if _max(flat, axis=None) <= b and _min(flat, axis=None) >= -b:  # NaN fails both
             self._set_inputs(Z, flat.T)
             self._clipped = self._noclip
             return
@@ -875,19 +891,18 @@ class VectorPositiveConsensusEnv:
             graphs.min() == graphs.max()
         )
         g = int(graphs[0])
-        if uniform and not eng.sparse and not self._sparse_graph:  # y and nb in one product
-            np.matmul(self._CL[g], X, out=Z[sl["y"].start : sl["nb"].stop])
-        elif eng.sparse:
+        if eng.sparse:
             Y[...] = eng.C @ X
-        else:
-            np.matmul(eng.C, X, out=Y)
+        else:  # C is block diagonal: the two halves of the state update
+            for Cg, xs, ys in self._output_products:
+                np.matmul(Cg, Z[xs], out=Z[ys])
         y0 = self._C0 @ self._x0  # (l, E), or (l, 1) when shared
         if self._gen:
             np.matmul(self._C0, Z[sl["w"]].reshape(self.n0, -1), out=Z[sl["c0w"]].reshape(l, -1))
         if uniform:
             if self._sparse_graph:
                 nb[...] = (self._Lneg[g] @ Y.reshape(N, l * E)).reshape(N * l, E)
-            elif eng.sparse:
+            else:
                 np.matmul(self._Lneg[g], Y.reshape(N, l * E), out=nb.reshape(N, l * E))
         else:
             Yg = Y.reshape(N, l, E)
@@ -914,7 +929,7 @@ class VectorPositiveConsensusEnv:
             r = err[:, 0, :] ** 2
         else:
             r = (err * err).sum(axis=1)
-        if X.min() >= 0.0:
+        if _min(X, axis=None) >= 0.0:
             viol = self._zero_ne
             dead = self._no_dead
         else:
