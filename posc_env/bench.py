@@ -388,6 +388,20 @@ def table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def markdown(rows: list[dict[str, Any]]) -> str:
+    """The rows as the README's Markdown table (``--markdown``)."""
+    suffix = {"s": " s", "B/agent": "/agent"}
+    lines = [
+        "| benchmark | configuration | median | min | max | unit |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        u = r["unit"]
+        cells = " | ".join(_fmt(r[k], u) + suffix.get(u, "") for k in ("median", "min", "max"))
+        lines.append(f"| {r['bench']} | {r['config']} | {cells} | {u} (x{r['repeats']}) |")
+    return "\n".join(lines)
+
+
 def _machine() -> dict[str, Any]:
     import scipy
 
@@ -426,7 +440,16 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         default="1",
         help="BLAS threads for the run ('default': leave the library's choice); default 1",
     )
+    parser.add_argument(
+        "--markdown",
+        metavar="JSON",
+        help="print the table of a written report (e.g. results/bench.json) as Markdown and exit",
+    )
     args = parser.parse_args(argv)
+    if args.markdown:
+        report = json.loads(Path(args.markdown).read_text(encoding="utf-8"))
+        print(markdown(report["results"]))
+        return report
     quick = args.quick
     repeats = args.repeats or (1 if quick else 5)
     budget = 0.05 if quick else 1.0

@@ -28,3 +28,16 @@ def test_readme_shows_the_current_benchmark():
     block = text.split("<!-- results:start -->\n", 1)[1].split("\n<!-- results:end -->", 1)[0]
     results = (README.parent / "results" / "benchmark.md").read_text(encoding="utf-8")
     assert block.strip() == results.split("\n", 1)[1].strip()
+
+
+def test_readme_performance_table_is_the_written_bench_report():
+    """The README's performance table is results/bench.json as ``--markdown`` renders it."""
+    import json
+
+    from posc_env.bench import markdown
+
+    report = json.loads((README.parent / "results" / "bench.json").read_text(encoding="utf-8"))
+    table = markdown(report["results"])
+    assert table in README.read_text(encoding="utf-8")
+    commit = report["machine"]["git_commit"][:7]
+    assert f"Commit {commit}" in README.read_text(encoding="utf-8")
