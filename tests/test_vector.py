@@ -106,6 +106,25 @@ def test_heterogeneous_inputs_output_mode_and_no_generator():
         _run_side_by_side(kwargs, [1, 2], 55, scale=3.0)
 
 
+@pytest.mark.parametrize("switching", [None, RANDOM_SWITCHING])
+def test_large_batch_paths_reproduce_parallel_env(monkeypatch, switching):
+    # Many copies switch on: the split state update, the run-by-run agent minima and the
+    # staging in spans. Forced here at a few copies, they must reproduce the ParallelEnvs.
+    import posc_env.vector.env as venv_module
+
+    monkeypatch.setattr(venv_module, "SPLIT_MIN_SAVING", 0)
+    monkeypatch.setattr(venv_module, "RUNS_MIN_COPIES", 1)
+    monkeypatch.setattr(venv_module, "STAGE_GAP", 0)
+    sc = paper("abs_sin") if switching is None else paper().replace(switching=switching)
+    probe = vector_env(2, scenario=sc)
+    assert probe._split < probe.N and probe._min_runs is not None
+    assert len(probe._stage_runs) > 1
+    kwargs = dict(scenario=sc, max_cycles=40, positivity="terminate")
+    _run_side_by_side(kwargs, [3, 9, 14], 90, scale=6.0)
+    sc6 = random_scenario(6, seed=3)  # heterogeneous inputs: both input blocks padded
+    _run_side_by_side(dict(scenario=sc6, max_cycles=25), [1, 2], 30, scale=3.0)
+
+
 def test_sparse_engine_path():
     sc = random_scenario(90, seed=1)
     venv = vector_env(2, scenario=sc, max_cycles=10)
@@ -242,9 +261,9 @@ def test_returned_arrays_are_never_overwritten():
 
 
 def test_dropped_results_free_their_arrays_for_reuse():
-    venv = vector_env(16, max_cycles=1000)
+    venv = vector_env(512, max_cycles=1000)  # arrays large enough to be pooled
     venv.reset(seed=0)
-    a = np.zeros((16, 8, 1))
+    a = np.zeros((512, 8, 1))
     obs_at, x_at = set(), set()
     for _ in range(30):
         obs, _, _, _, infos = venv.step(a)  # the previous step's results are dropped here
@@ -256,9 +275,12 @@ def test_dropped_results_free_their_arrays_for_reuse():
 def test_buffer_pool():
     from posc_env.vector.buffers import BufferPool
 
-    pool = BufferPool((4, 3), np.float32, size=2)
+    small = BufferPool((4, 3), np.float32)  # under POOL_MIN_BYTES: plain np.empty
+    small.take()
+    assert len(small) == 0
+    pool = BufferPool((256, 256), np.float32, size=2)
     a = pool.take()
-    assert a.shape == (4, 3) and a.dtype == np.float32
+    assert a.shape == (256, 256) and a.dtype == np.float32
     address = a.__array_interface__["data"][0]
     del a
     b = pool.take()  # released: handed out again

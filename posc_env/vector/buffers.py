@@ -11,6 +11,7 @@ common loop (the previous step's results dropped) runs on two or three arrays.
 
 from __future__ import annotations
 
+import math
 import sys
 from typing import Any
 
@@ -29,6 +30,10 @@ def _idle_refcount() -> int:
 #: What ``sys.getrefcount(bufs[i])`` reads for an array held only by the pool's list.
 _IDLE = _idle_refcount()
 
+#: Smaller arrays are not pooled: they come cheaply from malloc's free lists (this is glibc's
+#: default threshold for serving an allocation by a fresh mmap).
+POOL_MIN_BYTES = 128 * 1024
+
 
 class BufferPool:
     """Arrays of one shape and dtype, reused once unreferenced.
@@ -39,7 +44,8 @@ class BufferPool:
     dtype : numpy dtype
     size : int
         Most arrays kept; when all are in use, :meth:`take` returns a fresh array that is not
-        kept (the caller's, as ``np.empty``'s).
+        kept (the caller's, as ``np.empty``'s). Arrays under ``POOL_MIN_BYTES`` are never
+        kept: :meth:`take` is then ``np.empty``.
 
     Notes
     -----
@@ -51,7 +57,7 @@ class BufferPool:
     def __init__(self, shape: tuple[int, ...], dtype: Any = float, size: int = 4) -> None:
         self.shape = tuple(shape)
         self.dtype = np.dtype(dtype)
-        self.size = size
+        self.size = size if self.dtype.itemsize * math.prod(self.shape) >= POOL_MIN_BYTES else 0
         self._bufs: list[np.ndarray] = []
 
     def take(self) -> np.ndarray:

@@ -84,8 +84,16 @@ KRON_UP_TO = 256
 #: Above this many agents the generator and the neighbour terms use sparse Laplacians: the
 #: consensus exponential is applied by uniformisation (no dense N x N matrix, no eigh).
 SPARSE_GRAPH_ABOVE = 128
-#: Most runs of consecutive same-order agents reduced run by run (see ``_build_min_plan``).
+#: Size rules for the hot path, where a numpy call costs about a microsecond and a
+#: multiply-add or a copied element about a nanosecond (measured on the project's machine):
+#: the state update splits in two products when that saves this many multiply-adds per step,
+SPLIT_MIN_SAVING = 65536
+#: agent minima are taken run by run (``_build_min_plan``) with at most ``MIN_RUNS`` runs and
+#: at least ``RUNS_MIN_COPIES`` copies,
 MIN_RUNS = 8
+RUNS_MIN_COPIES = 128
+#: and staged observation rows closer than this many elements (rows x copies) are cast as one.
+STAGE_GAP = 4096
 #: Uniformisation: each sub-step has mu * s * max degree at most this, and the Poisson tail
 #: left out of the series is below ``UNIFORM_TAIL`` (relative).
 UNIFORM_RATE = 4.0
@@ -283,17 +291,19 @@ class VectorPositiveConsensusEnv:
                 gidx[i, sl] = rows[key]
             rows_of.append(rows)
         self._rows_of = rows_of
-        # Staging: the Z rows read, in runs of consecutive rows, then degrees and zero.
+        # Staging: spans of the Z rows read (a short gap of unread rows is cast along with its
+        # neighbours: one call instead of two), then the degrees and the zero row.
         used = np.unique(gidx[gidx < r])
-        n_used = len(used)
-        cuts = np.flatnonzero(np.diff(used) != 1) + 1
-        starts, stops = np.r_[0, cuts], np.r_[cuts, n_used]
-        self._stage_runs = [
-            (slice(used[a], used[b - 1] + 1), slice(a, b))
-            for a, b in zip(starts, stops, strict=True)
-        ]
+        cuts = np.flatnonzero(np.diff(used) * self.num_envs > STAGE_GAP) + 1
+        bounds = zip(np.r_[0, cuts], np.r_[cuts, len(used)], strict=True)
         stage_of = np.full(zero + 1, -1, dtype=np.intp)
-        stage_of[used] = np.arange(n_used)
+        self._stage_runs = []
+        n_used = 0
+        for a, b in bounds:
+            lo, hi = int(used[a]), int(used[b - 1]) + 1
+            stage_of[lo:hi] = n_used + np.arange(hi - lo)
+            self._stage_runs.append((slice(lo, hi), slice(n_used, n_used + hi - lo)))
+            n_used += hi - lo
         stage_of[deg:] = n_used + np.arange(N + 1)
         self._gidx = stage_of[gidx.ravel()]
         self._stage = np.zeros((n_used + N + 1, self.num_envs), dtype=np.float32)
@@ -327,7 +337,8 @@ class VectorPositiveConsensusEnv:
         S, M = self.S, self.M
         cost = n * (m + n) + (S - n) * (M - m + S - n)  # multiply-adds per copy
         h = int(np.argmin(cost))
-        return h + 1 if cost[h] < S * (M + S) * 0.75 else self.N
+        saving = (S * (M + S) - cost[h]) * self.num_envs
+        return h + 1 if saving >= SPLIT_MIN_SAVING else self.N
 
     def _plan_products(self, Ad: Any, Bd: Any) -> list[tuple[Any, slice, slice]]:
         """``x+ = Ad x + Bd u`` as [(matrix, rows of Z read, rows of Z written)].
@@ -381,7 +392,7 @@ class VectorPositiveConsensusEnv:
             (slice(st[a], st[b]), slice(a, b), (b - a, int(n[a]), E))
             for a, b in itertools.pairwise(cuts.tolist())
         ]
-        if len(self._min_runs) > MIN_RUNS:
+        if len(self._min_runs) > MIN_RUNS or E < RUNS_MIN_COPIES:
             self._min_runs = None
             nmax = int(n.max())
             rows = np.minimum(st[:-1][None, :] + np.arange(nmax)[:, None], st[1:] - 1)
