@@ -378,7 +378,7 @@ class VectorPositiveConsensusEnv:
         ]
 
     def _build_min_plan(self) -> None:
-        """How :meth:`_agent_min` reduces the state rows of each agent.
+        """How :meth:`_most_negative` reduces the state rows of each agent.
 
         Consecutive agents of one order n hold consecutive rows: a run of k of them is a
         (k, n, E) block, reduced in one call with no copy. With many runs (interleaved orders)
@@ -400,14 +400,14 @@ class VectorPositiveConsensusEnv:
             self._min_shape = (nmax, N, E)
             self._min_buf = np.empty((nmax * N, E))
 
-    def _agent_min(self, X: Array) -> Array:
-        """Smallest state component of each agent: (N, E), a fresh array."""
+    def _most_negative(self, X: Array) -> Array:
+        """``min(0, smallest state component)`` of each agent: (N, E), a fresh array."""
         if self._min_runs is None:
             rows = np.take(X, self._min_rows, axis=0, out=self._min_buf, mode="clip")
-            return rows.reshape(self._min_shape).min(axis=0)
+            return _min(rows.reshape(self._min_shape), axis=0, initial=0.0)
         out = np.empty((self.N, self.num_envs))
         for rows, agents, shape in self._min_runs:
-            _min(X[rows].reshape(shape), axis=1, out=out[agents])
+            _min(X[rows].reshape(shape), axis=1, out=out[agents], initial=0.0)
         return out
 
     # --- randomness ----------------------------------------------------------------------------
@@ -944,14 +944,13 @@ class VectorPositiveConsensusEnv:
             viol = self._zero_ne
             dead = self._no_dead
         else:
-            viol = self._agent_min(X)
-            np.negative(viol, out=viol)
-            np.maximum(viol, 0.0, out=viol)
+            m = self._most_negative(X)  # -v_i
+            v2 = m * m
+            viol = np.subtract(0.0, m, out=m)  # v_i = max(-min x, 0), +0.0 where none
             if self.positivity == "terminate":
                 dead = (viol > self.positivity_tol).any(axis=0)
             else:
                 dead = self._no_dead
-            v2 = viol * viol
             v2 *= self.positivity_weight
             r += v2
         r *= -self.dt  # bitwise -(|e|^2 + weight v^2) dt, as the ParallelEnv
