@@ -15,7 +15,8 @@ Measures, each as the median of several timed repeats (the spread is reported to
 - ``design``: seconds to generate a random scenario and to design its controller, N in
   {8 (the paper), 100, 1000}; and the N = 1000 pipeline (scenario + design + a 1000-step
   closed-loop rollout of one copy).
-- ``memory``: peak traced memory of a one-copy vector_env (build, reset, 10 steps) per agent.
+- ``memory``: peak traced memory per agent of generating a random scenario and building,
+  resetting and stepping (10 steps) a one-copy vector_env on it, N in {250, 1000, 4000}.
 - ``ppo``: stable-baselines3 PPO agent-steps/s (rollouts and updates) through
   :func:`posc_env.vector.sb3_vec_env` against :class:`posc_env.sb3.SharedPolicyVecEnv` over
   ParallelEnvs, same hyperparameters (needs the ``rl`` extra; skipped without it).
@@ -273,24 +274,30 @@ def bench_pipeline(N: int, steps: int) -> list[dict[str, Any]]:
     ]
 
 
+def peak_memory(N: int, steps: int = 10) -> int:
+    """Peak traced bytes of generating a random scenario of N agents (the paper for N = 8),
+    building a one-copy vector_env on it, resetting it and stepping it ``steps`` times."""
+    tracemalloc.start()
+    try:
+        venv = vector_env(1, scenario=_scenario(N))
+        venv.reset(seed=0)
+        a = np.zeros((1, N, venv.act_dim))
+        for _ in range(steps):
+            venv.step(a)
+        return tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+
+
 def bench_memory(sizes: list[int]) -> list[dict[str, Any]]:
     out = []
     for N in sizes:
-        sc = _scenario(N)
-        tracemalloc.start()
-        venv = vector_env(1, scenario=sc)
-        venv.reset(seed=0)
-        a = np.zeros((1, N, venv.act_dim))
-        for _ in range(10):
-            venv.step(a)
-        peak = tracemalloc.get_traced_memory()[1]
-        tracemalloc.stop()
-        del venv
+        peak = peak_memory(N)
         _log(f"memory N={N}: {peak / 2**20:.1f} MiB")
         out.append(
             {
                 "bench": "memory",
-                "config": f"N={N}, one copy: peak bytes per agent",
+                "config": f"N={N}, scenario + one copy: peak bytes per agent",
                 "unit": "B/agent",
                 "median": peak / N,
                 "min": peak / N,
@@ -462,7 +469,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     rows += bench_design(sizes, 1 if quick else 3, designs)
     rows += bench_vector(sizes, [1, 4] if quick else [1, 64, 1024], budget, repeats, designs)
     rows += bench_pipeline(50 if quick else 1000, 20 if quick else 1000)
-    rows += bench_memory([20, 40] if quick else [100, 1000])
+    rows += bench_memory([20, 40] if quick else [250, 1000, 4000])
     if not args.no_ppo:
         rows += bench_ppo(
             1 if quick else 16, 1 if quick else 2, 1 if quick else 3, 16 if quick else 128

@@ -29,6 +29,9 @@ from .validation import Array
 
 #: Stacked systems with more states than this are stepped with sparse block-diagonal matrices.
 SPARSE_ABOVE = 256
+#: Above this many agents graphs are multiplied as sparse Laplacians (and, in vector_env, the
+#: consensus exponential is applied by uniformisation: no dense N x N matrix).
+SPARSE_GRAPH_ABOVE = 128
 
 
 #: Entries kept per cache of discrete matrices.
@@ -93,7 +96,9 @@ class Engine:
         self.A0 = scenario.pattern.A0
         self.C0 = scenario.pattern.C0
         self.mu = scenario.generator_gain
-        self.laplacians = [g.laplacian for g in scenario.graphs]
+        self.graphs = scenario.graphs
+        #: Graphs with more agents than this are multiplied as sparse (CSR) Laplacians.
+        self.sparse_graphs = len(scenario.agents) > SPARSE_GRAPH_ABOVE
         # Agents of identical dynamics share their exponentials.
         self._type_of = np.zeros(len(agents), dtype=int)
         for k, group in enumerate(scenario.agent_types()):
@@ -104,7 +109,24 @@ class Engine:
         self._agent_cache: LRU = LRU(CACHE_SIZE)
         self._gen_cache: LRU = LRU(CACHE_SIZE)
         self._pat_cache: LRU = LRU(CACHE_SIZE)
-        self._eig: list[tuple[Array, Array] | None] = [None] * len(self.laplacians)
+        self._eig: list[tuple[Array, Array] | None] = [None] * len(self.graphs)
+        self._neighbour: list[Any] = [None] * len(self.graphs)
+
+    @property
+    def laplacians(self) -> list[Array]:
+        """Dense (N, N) Laplacians of the graphs (each built on first use, then kept)."""
+        return [g.laplacian for g in self.graphs]
+
+    def neighbour_matrix(self, graph: int) -> Any:
+        """``-L_graph`` for products with the stacked outputs: dense up to
+        ``SPARSE_GRAPH_ABOVE`` agents, CSR above (memory linear in N). Cached."""
+        hit = self._neighbour[graph]
+        if hit is None:
+            g = self.graphs[graph]
+            hit = self._neighbour[graph] = -(
+                g.sparse_laplacian() if self.sparse_graphs else g.laplacian
+            )
+        return hit
 
     # --- cached discrete matrices -------------------------------------------------------------
 

@@ -465,13 +465,12 @@ class PositiveConsensusEnv(ParallelEnv):
         Y = eng.outputs(x)
         y0 = self.scenario.pattern.C0 @ self._x0
         E = Y - y0
-        lap = self.engine.laplacians[self._graph]
         buf = np.empty(self._obs_start[-1], dtype=np.float32)
         buf[self._idx_own] = x if self.observation == "state" else Y.ravel()
         if self.reference == "generator":
             buf[self._idx_w] = W.ravel()
             buf[self._idx_c0w] = (W @ self.scenario.pattern.C0.T).ravel()
-        buf[self._idx_nb] = (-(lap @ Y)).ravel()
+        buf[self._idx_nb] = (self.engine.neighbour_matrix(self._graph) @ Y).ravel()  # -L y
         buf[self._idx_deg] = self._degrees[self._graph]
         obs = {a: buf[s:e] for a, s, e in self._obs_slices}
         viol = eng.most_negative(x)

@@ -17,11 +17,15 @@ that answers "which graph at time t" and "when is the next switch after t".
 from __future__ import annotations
 
 import bisect
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import scipy.sparse
+import scipy.sparse.csgraph
+import scipy.sparse.linalg
 
 from .errors import ValidationError
 from .validation import Array, check_positive_scalar, check_time_scale
@@ -30,7 +34,7 @@ from .validation import Array, check_positive_scalar, check_time_scale
 TIME_TOL = 1e-9
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, repr=False)
 class Graph:
     """An undirected graph on N agents with 0/1 weights.
 
@@ -40,12 +44,16 @@ class Graph:
         Number of nodes N.
     edges : sequence of (int, int)
         Undirected edges between distinct agent indices in ``0..N-1``; duplicates are merged.
+
+    Notes
+    -----
+    A graph holds its edge list, so a scenario of N agents costs memory linear in N and the
+    number of edges. The dense N x N ``adjacency`` and ``laplacian`` are built on first use (and
+    kept); products and eigenvalues of large graphs go through :meth:`sparse_laplacian`.
     """
 
     n_agents: int
     edges: tuple[tuple[int, int], ...]
-    adjacency: Array
-    laplacian: Array
 
     def __init__(
         self,
@@ -66,10 +74,10 @@ class Graph:
                     f"{where}[{k}]: self-loop on agent {i}; edges join two agents"
                 )
             clean.add((min(i, j), max(i, j)))
-        adj = np.zeros((n_agents, n_agents))
-        for i, j in clean:
-            adj[i, j] = adj[j, i] = 1.0
-        unreachable = _unreachable(adj)
+        object.__setattr__(self, "n_agents", n_agents)
+        object.__setattr__(self, "edges", tuple(sorted(clean)))
+        object.__setattr__(self, "_cache", {})
+        unreachable = self._unreachable()
         if unreachable:
             label = [names[u] if names else str(u) for u in unreachable]
             first = names[0] if names else "0"
@@ -77,23 +85,99 @@ class Graph:
                 f"{where}: graph is not connected (Assumption 2); agents {', '.join(label)} "
                 f"cannot be reached from {first}"
             )
-        lap = np.diag(adj.sum(axis=1)) - adj
-        object.__setattr__(self, "n_agents", n_agents)
-        object.__setattr__(self, "edges", tuple(sorted(clean)))
-        for k, v in (("adjacency", adj), ("laplacian", lap)):
-            v.setflags(write=False)
-            object.__setattr__(self, k, v)
+
+    def __repr__(self) -> str:
+        return f"Graph(n_agents={self.n_agents}, edges={len(self.edges)})"
+
+    def _cached(self, key: str, build: Any) -> Any:
+        cache = self._cache  # type: ignore[attr-defined]
+        if key not in cache:
+            value = build()
+            if isinstance(value, np.ndarray):
+                value.setflags(write=False)
+            cache[key] = value
+        return cache[key]
+
+    def sparse_adjacency(self) -> Any:
+        """The adjacency matrix as scipy CSR (built once; do not modify)."""
+
+        def build() -> Any:
+            e = np.array(self.edges, dtype=np.intp).reshape(-1, 2)
+            i = np.concatenate([e[:, 0], e[:, 1]])
+            j = np.concatenate([e[:, 1], e[:, 0]])
+            n = self.n_agents
+            return scipy.sparse.csr_matrix((np.ones(len(i)), (i, j)), shape=(n, n))
+
+        return self._cached("sparse_adjacency", build)
+
+    def sparse_laplacian(self) -> Any:
+        """The Laplacian ``D - A`` as scipy CSR (built once; do not modify)."""
+        return self._cached(
+            "sparse_laplacian",
+            lambda: (scipy.sparse.diags(self.degrees) - self.sparse_adjacency()).tocsr(),
+        )
+
+    @property
+    def adjacency(self) -> Array:
+        """Dense (N, N) adjacency matrix, read-only (built on first use)."""
+        return self._cached("adjacency", lambda: self.sparse_adjacency().toarray())
+
+    @property
+    def laplacian(self) -> Array:
+        """Dense (N, N) Laplacian ``D - A``, read-only (built on first use)."""
+        return self._cached("laplacian", lambda: np.diag(self.degrees) - self.adjacency)
 
     @property
     def degrees(self) -> Array:
-        """Node degrees, shape (N,)."""
-        return np.diag(self.laplacian).copy()
+        """Node degrees, shape (N,) float."""
+        e = np.array(self.edges, dtype=np.intp).ravel()
+        return np.bincount(e, minlength=self.n_agents).astype(float)
 
     def lambda2(self) -> float:
-        """Algebraic connectivity: the second smallest eigenvalue of the Laplacian."""
+        """Algebraic connectivity: the second smallest eigenvalue of the Laplacian
+        (:func:`laplacian_lambda2`; ``inf`` for one agent)."""
+        return self._cached("lambda2", lambda: laplacian_lambda2(self._laplacian_operator()))
+
+    def _laplacian_operator(self) -> Any:
+        """Dense Laplacian up to ``DENSE_EIG_MAX`` nodes, CSR above."""
+        return self.laplacian if self.n_agents <= DENSE_EIG_MAX else self.sparse_laplacian()
+
+    def _unreachable(self) -> list[int]:
+        """Agents in another connected component than agent 0."""
         if self.n_agents == 1:
-            return 0.0
-        return float(np.sort(np.linalg.eigvalsh(self.laplacian))[1])
+            return []
+        _, labels = scipy.sparse.csgraph.connected_components(
+            self.sparse_adjacency(), directed=False
+        )
+        return [int(u) for u in np.flatnonzero(labels != labels[0])]
+
+
+#: Laplacians up to this many nodes get a dense eigenvalue solve (:func:`laplacian_lambda2`).
+DENSE_EIG_MAX = 300
+
+
+def laplacian_lambda2(L: Any) -> float:
+    """``lambda_2`` of a symmetric Laplacian, dense (N, N) array or scipy sparse.
+
+    Dense ``eigvalsh`` up to ``DENSE_EIG_MAX`` nodes; above, sparse shift-invert Lanczos
+    (``eigsh`` about ``sigma = -1``, where ``L + I`` is positive definite: N = 1000 takes
+    milliseconds). One node: ``inf`` (trivially connected, nothing to agree with; Lemma 1's
+    bound ``||A0|| / lambda_2 + 1`` is then 1).
+    """
+    N = L.shape[0]
+    if N < 2:
+        return math.inf
+    if N <= DENSE_EIG_MAX:
+        dense = L.toarray() if scipy.sparse.issparse(L) else np.asarray(L, dtype=float)
+        return float(np.linalg.eigvalsh(dense)[1])
+    vals = scipy.sparse.linalg.eigsh(
+        scipy.sparse.csc_matrix(L, dtype=float),
+        k=2,
+        sigma=-1.0,
+        which="LM",
+        return_eigenvectors=False,
+    )
+    return float(np.sort(vals)[1])
 
 
 def _is_sequence(v: Any) -> bool:
@@ -111,20 +195,6 @@ def _node(v: Any, n: int, where: str, names: Sequence[str] | None) -> int:
     if not 0 <= int(v) < n:
         raise ValidationError(f"{where}: agent index {int(v)} is out of range 0..{n - 1}")
     return int(v)
-
-
-def _unreachable(adj: Array) -> list[int]:
-    n = adj.shape[0]
-    seen = np.zeros(n, dtype=bool)
-    seen[0] = True
-    stack = [0]
-    while stack:
-        i = stack.pop()
-        for j in np.flatnonzero(adj[i]):
-            if not seen[j]:
-                seen[j] = True
-                stack.append(int(j))
-    return [int(u) for u in np.flatnonzero(~seen)]
 
 
 class Schedule:

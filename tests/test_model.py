@@ -96,6 +96,29 @@ def test_graph_checks():
     assert g.lambda2() > 0
 
 
+def test_graph_is_edges_first_dense_on_demand():
+    from posc_env.random_scenario import random_scenario
+    from posc_env.topology import laplacian_lambda2
+
+    g = Graph(5, [(0, 1), (1, 2), (2, 3), (3, 4), (4, 0), (0, 2)])
+    assert repr(g) == "Graph(n_agents=5, edges=6)"
+    np.testing.assert_array_equal(g.degrees, [3, 2, 3, 2, 2])
+    np.testing.assert_array_equal(g.sparse_laplacian().toarray(), g.laplacian)
+    np.testing.assert_array_equal(g.adjacency, g.adjacency.T)
+    assert not g.laplacian.flags.writeable
+    with pytest.raises(ValueError):
+        g.laplacian[0, 0] = 1.0
+    # Large graphs: connectivity, degrees and lambda_2 without an N x N matrix; lambda_2 by
+    # sparse Lanczos agrees with the dense solve.
+    big = random_scenario(1200, seed=4).graphs[0]
+    assert "laplacian" not in big._cache and "adjacency" not in big._cache
+    lam = big.lambda2()
+    assert "laplacian" not in big._cache
+    assert lam == pytest.approx(np.linalg.eigvalsh(big.laplacian)[1], rel=1e-9)
+    assert laplacian_lambda2(big.sparse_laplacian()) == pytest.approx(lam, rel=1e-12)
+    assert Graph(1, []).lambda2() == float("inf")
+
+
 def test_switching_signals():
     rng = np.random.default_rng(0)
     s = PeriodicSwitching(10.0, [0, 1], 2).schedule(rng)

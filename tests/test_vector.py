@@ -428,3 +428,12 @@ def test_bench_quick(tmp_path, capsys):
     assert {"parallel_env", "vector_env", "design", "pipeline", "memory"} <= benches
     assert all(r["median"] > 0 for r in report["results"])
     assert "vector_env" in capsys.readouterr().out
+
+
+def test_memory_grows_linearly_in_n():
+    # Scenario generation, a one-copy vector_env, reset and 10 steps: peak traced bytes per
+    # agent do not grow with N (no N x N matrix anywhere on the large-N path).
+    from posc_env.bench import peak_memory
+
+    small, large = peak_memory(600) / 600, peak_memory(2400) / 2400
+    assert large <= 1.25 * small, (small, large)

@@ -6,34 +6,30 @@ With that ``mu`` every generator state ``w_i`` stays nonnegative and the disagre
 
 from __future__ import annotations
 
-import math
-import weakref
 from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 import scipy.sparse
-import scipy.sparse.linalg
 
 from ..errors import DesignError
-from ..topology import Graph
+from ..topology import Graph, laplacian_lambda2
 from ..validation import Array
-
-#: Graphs up to this size get a dense eigenvalue solve.
-DENSE_MAX = 300
-_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 def algebraic_connectivity(graph: Graph | Any) -> float:
     """``lambda_2`` of a graph's Laplacian (only that eigenvalue is computed).
 
-    Dense ``eigvalsh`` up to ``DENSE_MAX`` nodes; above, sparse shift-invert Lanczos (``eigsh``
-    about ``sigma = -1``, where ``L + I`` is positive definite), so N = 1000 takes milliseconds.
-    Results for :class:`Graph` objects are cached (graphs are immutable).
+    Dense ``eigvalsh`` up to :data:`~posc_env.topology.DENSE_EIG_MAX` nodes; above, sparse
+    shift-invert Lanczos (``eigsh`` about ``sigma = -1``, where ``L + I`` is positive definite),
+    so N = 1000 takes milliseconds (:func:`posc_env.topology.laplacian_lambda2`). A
+    :class:`Graph` keeps its value (graphs are immutable) and is never made dense above that
+    size. One agent: ``inf`` (nothing to agree with: Lemma 1's bound is then 1; fuzzing found
+    that 0 here made the design of every one-agent scenario fail with "not connected").
 
     Parameters
     ----------
-    graph : Graph or (N, N) array_like
+    graph : Graph, (N, N) array_like or scipy sparse matrix
         A graph, or its symmetric Laplacian.
 
     Returns
@@ -41,26 +37,8 @@ def algebraic_connectivity(graph: Graph | Any) -> float:
     float
     """
     if isinstance(graph, Graph):
-        hit = _CACHE.get(graph)
-        if hit is None:
-            hit = _CACHE[graph] = _lambda2(np.asarray(graph.laplacian, dtype=float))
-        return hit
-    return _lambda2(np.asarray(graph, dtype=float))
-
-
-def _lambda2(L: Array) -> float:
-    N = L.shape[0]
-    if N < 2:
-        # One agent: trivially connected and nothing to agree with. No finite lambda_2 exists;
-        # inf makes Lemma 1's bound ||A0|| / lambda_2 + 1 = 1 (fuzzing found that 0 here made
-        # the design of every one-agent scenario fail with "the graph is not connected").
-        return math.inf
-    if N <= DENSE_MAX:
-        return float(np.linalg.eigvalsh(L)[1])
-    vals = scipy.sparse.linalg.eigsh(
-        scipy.sparse.csc_matrix(L), k=2, sigma=-1.0, which="LM", return_eigenvectors=False
-    )
-    return float(np.sort(vals)[1])
+        return graph.lambda2()
+    return laplacian_lambda2(graph if scipy.sparse.issparse(graph) else np.asarray(graph, float))
 
 
 def lemma1_bound(A0: Any, graphs: Sequence[Graph | Any] | None = None, *, lambdas: Any = None):

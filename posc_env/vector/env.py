@@ -81,9 +81,6 @@ _min, _max = np.minimum.reduce, np.maximum.reduce
 
 #: Generators with n0 * N up to this are stepped with one dense kron(e^{A0 h}, e^{-mu L h}).
 KRON_UP_TO = 256
-#: Above this many agents the generator and the neighbour terms use sparse Laplacians: the
-#: consensus exponential is applied by uniformisation (no dense N x N matrix, no eigh).
-SPARSE_GRAPH_ABOVE = 128
 #: Size rules for the hot path, where a numpy call costs about a microsecond and a
 #: multiply-add or a copied element about a nanosecond (measured on the project's machine):
 #: the state update splits in two products when that saves this many multiply-adds per step,
@@ -109,16 +106,6 @@ def _uniform_terms(c: float) -> int:
         p *= c / k
         cdf += p
     return k + 1
-
-
-def _sparse_laplacian(graph: Any) -> Any:
-    """The Laplacian of ``graph`` as CSR, built from its edge list."""
-    N = graph.n_agents
-    e = np.array(graph.edges, dtype=np.intp).reshape(-1, 2)
-    i = np.concatenate([e[:, 0], e[:, 1]])
-    j = np.concatenate([e[:, 1], e[:, 0]])
-    A = sp.csr_matrix((np.ones(len(i)), (i, j)), shape=(N, N))
-    return (sp.diags(np.asarray(A.sum(axis=1)).ravel()) - A).tocsr()
 
 
 def vector_env(num_envs: int, **kwargs: Any) -> VectorPositiveConsensusEnv:
@@ -213,17 +200,16 @@ class VectorPositiveConsensusEnv:
         self._P = eng.pattern_matrix(h)
         self._products = self._plan_products(self._mats[0], self._mats[1])
         self._C0 = sc.pattern.C0
-        self._sparse_graph = N > SPARSE_GRAPH_ABOVE
-        if self._sparse_graph:
+        self._sparse_graph = eng.sparse_graphs
+        self._Lneg = [eng.neighbour_matrix(g) for g in range(len(sc.graphs))]  # -L_g
+        if self._sparse_graph:  # no N x N matrix: uniformisation (_consensus_uniform)
             self._K = [None] * len(sc.graphs)
             self._G = []
-            self._Lneg = [-_sparse_laplacian(g) for g in sc.graphs]
             self._uniform: dict[tuple[int, float], tuple[Any, float, int, int]] = {}
         else:
             self._G = [eng.generator_matrix(g, h) for g in range(len(sc.graphs))]
             small = self.n0 * N <= KRON_UP_TO
             self._K = [np.kron(self._P, G) if small else None for G in self._G]
-            self._Lneg = [-lap for lap in eng.laplacians]
         self._output_products = self._plan_outputs()
         self._deg = np.stack([g.degrees for g in sc.graphs], axis=1)  # (N, n_graphs)
         self._build_min_plan()
