@@ -95,7 +95,28 @@ def test_args_parsing_and_errors(tmp_path):
 def test_vector_env_adapter(algo, tmp_path):
     """--vector-env true trains through posc_env.vector.sb3_vec_env; the checkpoint works alike."""
     cfg, folder = train(algo, tmp_path, "--vector-env", "true", "--n-envs", "4")
-    assert cfg["args"]["vector_env"] is True
+    assert cfg["args"]["vector_env"] == "true" and cfg["vector_env_used"] is True
     env = posc_env.parallel_env(**cfg["env"])
     r = posc_env.rollout(env, load_checkpoint(folder, env), seed=0)
     assert r.u.shape == (4, 8) and np.isfinite(r.u).all()
+
+
+def test_vector_env_auto_picks_the_batched_adapter_from_8_copies():
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from posc_env.sb3 import SharedPolicyVecEnv
+    from posc_env.vector.sb3 import VectorSharedVecEnv
+
+    def adapter(**kw):
+        args = common.parse_args(ppo.Args, [f"--{k.replace('_', '-')}={v}" for k, v in kw.items()])
+        venv = common.make_vec_env(args)
+        inner = venv.venv if isinstance(venv, VecNormalize) else venv
+        venv.close()
+        return type(inner)
+
+    assert adapter(n_envs=2) is SharedPolicyVecEnv  # the shipped checkpoints' setting
+    assert adapter(n_envs=8) is VectorSharedVecEnv
+    assert adapter(n_envs=8, vector_env="false") is SharedPolicyVecEnv
+    assert adapter(n_envs=2, vector_env="true") is VectorSharedVecEnv
+    with pytest.raises(ValidationError, match=r"vector_env must be 'auto', 'true' or 'false'"):
+        adapter(n_envs=2, vector_env="sometimes")

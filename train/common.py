@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 import posc_env
+from posc_env.errors import ValidationError
 
 #: The env every benchmark policy is trained and evaluated on (disturbance chosen per run).
 BENCH_ENV: dict[str, Any] = {
@@ -130,6 +131,22 @@ def env_kwargs(args: Any) -> dict[str, Any]:
     }
 
 
+#: From this many env copies on, ``--vector-env auto`` trains through the batched adapter: the
+#: bench's PPO rows, 1.15x at 16 copies with these scripts' update-bound settings and 5x when
+#: rollouts dominate; with the 2 copies of the shipped checkpoints the two are alike.
+VECTOR_FROM = 8
+
+
+def use_vector_env(args: Any) -> bool:
+    """Whether ``args.vector_env`` ('auto', 'true' or 'false') picks the batched adapter."""
+    value = str(getattr(args, "vector_env", "false")).lower()
+    if value not in ("auto", "true", "false"):
+        raise ValidationError(
+            f"vector_env must be 'auto', 'true' or 'false'; found {args.vector_env!r}"
+        )
+    return value == "true" or (value == "auto" and args.n_envs >= VECTOR_FROM)
+
+
 def make_vec_env(args: Any) -> Any:
     """The parameter-sharing VecEnv of ``args.n_envs`` env copies (8 slots each), normalised."""
     from stable_baselines3.common.vec_env import VecNormalize
@@ -138,7 +155,7 @@ def make_vec_env(args: Any) -> Any:
 
     dists = disturbances(args.disturbance, args.n_envs)
     scale = {"action_scale": args.action_scale, "reward_scale": args.reward_scale}
-    if getattr(args, "vector_env", False):
+    if use_vector_env(args):
         from posc_env.vector import sb3_vec_env
 
         counts = {d: dists.count(d) for d in dict.fromkeys(dists)}
@@ -237,6 +254,7 @@ def provenance(args: Any, algo: str, argv: Any, total: int, wall: float) -> dict
         "args": dataclasses.asdict(args),
         "env": env_kwargs(args),
         "train_disturbances": disturbances(args.disturbance, args.n_envs),
+        "vector_env_used": use_vector_env(args) if args.mode == "shared" else False,
         "action_scale": args.action_scale,
         "normalize": bool(args.normalize),
         "command": "python -m train." + algo + (" " + " ".join(argv) if argv else ""),

@@ -48,9 +48,10 @@ class Args:
     """agent-steps to train for (each env step of a copy counts 8, one per agent)"""
     n_envs: int = 2
     """env copies run side by side (slots = 8 * n_envs)"""
-    vector_env: bool = False
+    vector_env: str = "auto"
     """step the copies as batched posc_env.vector_envs (one per disturbance; slots grouped by
-    disturbance instead of alternating): same env, faster from about 8 copies on"""
+    disturbance instead of alternating; same env): 'true', 'false', or 'auto' (batched from
+    common.VECTOR_FROM = 8 copies on, where python -m posc_env.bench measures it faster)"""
     action_scale: float = common.ACTION_SCALE
     """input magnitude that the action 1.0 stands for (u_i = action_scale * tanh-squashed a_i)"""
     normalize: bool = True
