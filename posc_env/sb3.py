@@ -84,11 +84,12 @@ def check_action_scale(action_scale: float | None, env: PositiveConsensusEnv) ->
     return s
 
 
-def _check_env(env: Any, where: str) -> PositiveConsensusEnv:
-    if not isinstance(env, PositiveConsensusEnv):
+def _check_env(env: Any, where: str) -> Any:
+    """A posc_env ParallelEnv, bare or inside ParallelEnv wrappers (e.g. positivity_shield)."""
+    if not isinstance(getattr(env, "unwrapped", None), PositiveConsensusEnv):
         raise ValidationError(
-            f"{where}: expected a posc_env ParallelEnv (posc_env.parallel_env(...)); "
-            f"found {type(env).__name__}"
+            f"{where}: expected a posc_env ParallelEnv (posc_env.parallel_env(...), possibly "
+            f"wrapped, e.g. by positivity_shield); found {type(env).__name__}"
         )
     return env
 

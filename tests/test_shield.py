@@ -207,3 +207,35 @@ def test_vector_shield_matches_the_parallel_one():
         assert vinfo["x"].min() >= 0.0
     with pytest.raises(ValidationError, match="actions have shape"):
         venv.step(np.zeros((2, venv.N, venv.act_dim)))
+
+
+def test_sb3_adapters_train_behind_the_shield():
+    # Both parameter-sharing adapters take shielded envs: large random actions never push a
+    # state below zero, the shield is seen acting, and the two adapters agree step for step.
+    from stable_baselines3 import PPO
+
+    from posc_env.sb3 import SharedPolicyVecEnv
+    from posc_env.vector import sb3_vec_env, vector_env
+
+    envs = [positivity_shield(posc_env.parallel_env(max_cycles=30)) for _ in range(2)]
+    shared = SharedPolicyVecEnv(envs)
+    inner = positivity_shield(vector_env(2, max_cycles=30))
+    batched = sb3_vec_env(inner)
+    shared.seed(3)
+    batched.seed(3)
+    np.testing.assert_allclose(shared.reset(), batched.reset(), rtol=1e-6)
+    rng = np.random.default_rng(0)
+    worst = 0.0
+    for _ in range(40):  # one auto-reset at step 30
+        a = rng.uniform(-1.0, 1.0, (shared.num_envs, 1))
+        o1, r1, d1, infos = shared.step(a)
+        o2, r2, d2, _ = batched.step(a)
+        np.testing.assert_allclose(o1, o2, rtol=1e-5, atol=1e-5)
+        np.testing.assert_allclose(r1, r2, rtol=1e-6, atol=1e-6)
+        np.testing.assert_array_equal(d1, d2)
+        worst = max(worst, max(info["positivity_violation"] for info in infos))
+    assert worst <= 1e-9
+    assert envs[0].stats["active"] > 0 and inner.stats["active"] > 0
+    PPO("MlpPolicy", batched, n_steps=8, batch_size=32, n_epochs=1, seed=0).learn(64)
+    with pytest.raises(ValidationError, match=r"expected a vector_env \(possibly wrapped"):
+        sb3_vec_env([inner, object()])

@@ -965,6 +965,11 @@ class VectorPositiveConsensusEnv:
         }
         return obs, infos, r.T, dead
 
+    @property
+    def unwrapped(self) -> VectorPositiveConsensusEnv:
+        """This env (wrappers such as the positivity shield forward it)."""
+        return self
+
     def features(self) -> Array:
         """The internal (rows, E) array of the last step: state, input, generator and every
         observation entry as rows (:meth:`feature_rows`); adapters gather their own

@@ -28,7 +28,9 @@ def sb3_vec_env(venvs: Any, action_scale: float | None = None, reward_scale: flo
     Parameters
     ----------
     venvs : VectorPositiveConsensusEnv or sequence of them
-        Several vector_envs (e.g. one per disturbance) must have the same layout.
+        Several vector_envs (e.g. one per disturbance) must have the same layout. Wrapped ones
+        work too: ``sb3_vec_env(positivity_shield(vector_env(64)))`` trains behind the
+        positivity shield (its counters in ``venvs[0].stats``).
     action_scale : float, optional
         Input that the action 1.0 stands for; default the env's ``action_bound``.
     reward_scale : float
@@ -42,20 +44,26 @@ def sb3_vec_env(venvs: Any, action_scale: float | None = None, reward_scale: flo
     return VectorSharedVecEnv(venvs, action_scale=action_scale, reward_scale=reward_scale)
 
 
+def _is_vector_env(v: Any) -> bool:
+    """A vector_env, bare or wrapped (a wrapper forwards ``unwrapped``)."""
+    return isinstance(getattr(v, "unwrapped", None), VectorPositiveConsensusEnv)
+
+
 class VectorSharedVecEnv(VecEnv):
     """See :func:`sb3_vec_env`."""
 
     def __init__(
         self, venvs: Any, action_scale: float | None = None, reward_scale: float = 1.0
     ) -> None:
-        if isinstance(venvs, VectorPositiveConsensusEnv):
+        if _is_vector_env(venvs):
             venvs = [venvs]
         if not isinstance(venvs, Sequence) or not venvs:
             raise ValidationError("sb3_vec_env: venvs must be a vector_env or a list of them")
         for k, v in enumerate(venvs):
-            if not isinstance(v, VectorPositiveConsensusEnv):
+            if not _is_vector_env(v):
                 raise ValidationError(
-                    f"sb3_vec_env venvs[{k}]: expected a vector_env; found {type(v).__name__}"
+                    f"sb3_vec_env venvs[{k}]: expected a vector_env (possibly wrapped, e.g. by "
+                    f"positivity_shield); found {type(v).__name__}"
                 )
         self.venvs = list(venvs)
         self.layout = lay = SharedLayout.from_env(self.venvs[0].env)
