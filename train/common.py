@@ -132,7 +132,7 @@ def env_kwargs(args: Any) -> dict[str, Any]:
 
 
 #: From this many env copies on, ``--vector-env auto`` trains through the batched adapter: the
-#: bench's PPO rows, 1.15x at 16 copies with these scripts' update-bound settings and 5x when
+#: bench's PPO rows, 1.2x at 16 copies with these scripts' update-bound settings and 5x when
 #: rollouts dominate; with the 2 copies of the shipped checkpoints the two are alike.
 VECTOR_FROM = 8
 
