@@ -330,24 +330,35 @@ L2_COLUMNS = [
     ("l2_gain", "L2 gain", "{:.3g}", "mean"),
     ("l2_gain_max", "L2 gain (max)", "{:.3g}", "max"),
 ]
+#: Last in every table: the typical episode, which a few diverging ones cannot move (perturbed
+#: plants at rel = 0.3 put means at 1e30).
+MEDIAN_COLUMNS = [("ise_median", "median ∫‖e‖² dt", "{:.4g}", "median")]
+SOURCE = {"l2_gain_max": "l2_gain", "ise_median": "ise"}  # column -> episode score it reads
+
+
+def table_columns(disturbance: str) -> list[tuple[str, str, str, str]]:
+    """The columns of one disturbance's table."""
+    return COLUMNS + (L2_COLUMNS if disturbance == "abs_sin" else []) + MEDIAN_COLUMNS
 
 
 def aggregate(entries: list[Entry], scores: dict[str, Any], n_boot: int, seed: int) -> list[dict]:
     rows = []
     for ri, e in enumerate(entries):
         for di, d in enumerate(DISTURBANCES):
-            cols = COLUMNS + (L2_COLUMNS if d == "abs_sin" else [])
+            cols = table_columns(d)
             row: dict[str, Any] = {"policy": e.key, "label": e.label, "disturbance": d}
             groups = scores[e.key]
             row["n_seeds"] = len(groups)
             row["n_episodes"] = sum(len(v) for v in groups.values())
             for ci, (key, _, _, stat) in enumerate(cols):
-                src = "l2_gain" if key == "l2_gain_max" else key
+                src = SOURCE.get(key, key)
                 vals = [np.array([ep[d][src] for ep in eps]) for eps in groups.values()]
                 if stat == "mean":
                     rng = np.random.default_rng([seed, ri, di, ci])
                     m, lo, hi = bootstrap_ci(vals, n_boot, rng)
                     row[key], row[key + "_lo"], row[key + "_hi"] = m, lo, hi
+                elif stat == "median":
+                    row[key] = float(np.median(np.concatenate(vals)))
                 elif stat == "min":
                     row[key] = float(np.concatenate(vals).min())
                 else:
@@ -374,7 +385,7 @@ def _cell(row: dict, key: str, fmt: str) -> str:
 def markdown_tables(rows: list[dict], gamma: float | None) -> str:
     out = []
     for d in DISTURBANCES:
-        cols = COLUMNS + (L2_COLUMNS if d == "abs_sin" else [])
+        cols = table_columns(d)
         head = ["policy", *[h for _, h, _, _ in cols]]
         if d == "abs_sin" and gamma is not None:
             head.append(f"gain ≤ γ = {gamma:g}")
@@ -444,7 +455,7 @@ CSV_KEYS = ["policy", "label", "disturbance", "n_seeds", "n_episodes"]
 
 def write_csv(rows: list[dict], path: Path) -> None:
     keys = list(CSV_KEYS) + (["rel"] if any("rel" in r for r in rows) else [])
-    for k, _, _, stat in COLUMNS + L2_COLUMNS:
+    for k, _, _, stat in COLUMNS + L2_COLUMNS + MEDIAN_COLUMNS:
         keys += [k, k + "_lo", k + "_hi"] if stat == "mean" else [k]
     with path.open("w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=keys, extrasaction="ignore")
