@@ -93,3 +93,21 @@ def test_shielded_rows_have_no_violations_and_robustness_is_reported(quick_runs)
     assert "#### rel = 0.3, d = |sin(0.01 t)|" in md
     csv_text = (a / "benchmark.csv").read_text()
     assert "ppo_shield" in csv_text and ",0.3" in csv_text
+
+
+def test_median_column_is_the_median_episode():
+    # One diverging episode moves the mean by orders of magnitude, not the median.
+    ise = {0: [1.0, 2.0, 1e30], 1: [3.0, 4.0]}
+    keys = ("final_rms", "max_disagreement", "viol_pct", "min_x", "effort", "l2_gain")
+    episodes = {
+        seed: [
+            {d: {"ise": v, **dict.fromkeys(keys, 0.0)} for d in compare.DISTURBANCES} for v in vs
+        ]
+        for seed, vs in ise.items()
+    }
+    entry = compare.Entry("ppo", "PPO", "rl", None)
+    rows = compare.aggregate([entry], {"ppo": episodes}, n_boot=50, seed=0)
+    for row in rows:
+        assert row["ise_median"] == 3.0 and row["ise"] > 1e29
+    md = compare.markdown_tables(rows, gamma=4.0)
+    assert md.count("median ∫‖e‖² dt") == 2 and "| 3 |" in md
