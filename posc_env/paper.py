@@ -17,10 +17,12 @@ Run ``python -m posc_env.paper --out DIR`` (``--help`` for the options). It
     {"gains", "feedback", "mu", "gamma", "lambda2", "lemma1_bound", "x0", "seed",
      "regulator": {agent: {"X", "U"}}, "gains_used": {agent: {"K1", "K2", "K3"}},
      "runs": {"undisturbed": R, "disturbed": R}}
-    R = {"horizon", "int_d2", "min_state",
+    R = {"horizon", "int_d2", "min_state", "min_observer", "min_generator",
          "agents": {agent: {"int_e2", "final_abs_err", "min_state", "l2_gain"}}}
 
-``min_state`` is over all state components and sample times; ``l2_gain`` (disturbed run only,
+``min_state`` is over all state components and sample times, ``min_observer`` over the
+observer states xi (null with state feedback) and ``min_generator`` over the reference
+generator's w (Lemma 1 keeps it nonnegative); ``l2_gain`` (disturbed run only,
 else null) is ``sqrt(∫||e_d - e_0||^2 / ∫||d||^2)``, the disturbance's own contribution to the
 error against the disturbance, both integrals by the trapezoidal rule on the sample grid.
 """
@@ -166,7 +168,8 @@ def reproduce(
     return Reproduction(sc, design, fb, x, seed, runs["undisturbed"], runs["disturbed"], data)
 
 
-def _run_metrics(r: Any, gains: Array | None) -> dict[str, Any]:
+def _run_metrics(traj: Trajectory, gains: Array | None) -> dict[str, Any]:
+    r = traj.rollout
     ise = metrics.integral_squared_error(r)
     fin = metrics.final_abs_error(r)
     d2 = float(np.trapezoid((r.d**2).sum(axis=1), r.t))
@@ -182,6 +185,8 @@ def _run_metrics(r: Any, gains: Array | None) -> dict[str, Any]:
         "horizon": float(r.t[-1]),
         "int_d2": d2,
         "min_state": float(r.x.min()),
+        "min_observer": None if traj.xi is None else float(traj.xi.min()),
+        "min_generator": float(traj.w.min()),
         "agents": agents,
     }
 
@@ -220,7 +225,10 @@ def _metrics(
             }
             for a, g in design.agents.items()
         },
-        "runs": {"undisturbed": _run_metrics(r0, None), "disturbed": _run_metrics(rd, gains)},
+        "runs": {
+            "undisturbed": _run_metrics(runs["undisturbed"], None),
+            "disturbed": _run_metrics(runs["disturbed"], gains),
+        },
     }
 
 
@@ -296,6 +304,9 @@ def report(rep: Reproduction) -> str:
         f"  min state: d = 0: {u['min_state']:.4g}; d = |sin(0.01 t)|: {d['min_state']:.4g};"
         f"  ∫||d||^2 = {d['int_d2']:.4g}"
     )
+    for label, key in (("observer xi", "min_observer"), ("generator w", "min_generator")):
+        if u[key] is not None:
+            lines.append(f"  min {label}: d = 0: {u[key]:.4g}; d = |sin(0.01 t)|: {d[key]:.4g}")
     lines.append(
         f"  {'agent':9s} {'|e(T)|, d=0':>12s} {'∫|e|², d=0':>12s} {'|e(T)|, d':>12s} "
         f"{'∫|e|², d':>12s} {'L2 gain':>9s}"

@@ -33,10 +33,11 @@ def test_designed_gains_positive(designed):
     for key in ("undisturbed", "disturbed"):
         traj = getattr(designed, key)
         assert traj.rollout.x.min() >= 0.0, key
-        assert designed.metrics["runs"][key]["min_state"] >= 0.0
-        assert traj.w.min() >= 0.0  # generator (Lemma 1)
-        if traj.xi is not None:
-            assert traj.xi.min() >= 0.0  # observer, xi(0) = 0 <= x(0)
+        R = designed.metrics["runs"][key]
+        assert R["min_state"] >= 0.0
+        assert traj.w.min() >= 0.0 and R["min_generator"] == traj.w.min()  # Lemma 1
+        if traj.xi is not None:  # observer, xi(0) = 0 <= x(0)
+            assert traj.xi.min() >= 0.0 and R["min_observer"] == traj.xi.min()
 
 
 def test_designed_gains_converge(designed):
@@ -146,7 +147,10 @@ def test_cli_writes_metrics_and_figures(tmp_path, capsys):
     assert set(m["regulator"]["agent_3"]) == {"X", "U"}
     for key in ("undisturbed", "disturbed"):
         R = m["runs"][key]
-        assert set(R) == {"horizon", "int_d2", "min_state", "agents"}
+        assert set(R) == {
+            "horizon", "int_d2", "min_state", "min_observer", "min_generator", "agents"
+        }  # fmt: skip
+        assert R["min_observer"] is None and R["min_generator"] >= 0.0  # state feedback
         assert R["horizon"] == 20.0
         for a in R["agents"].values():
             assert set(a) == {"int_e2", "final_abs_err", "min_state", "l2_gain"}
