@@ -971,9 +971,9 @@ class VectorPositiveConsensusEnv:
         return self
 
     def features(self) -> Array:
-        """The internal (rows, E) array of the last step: state, input, generator and every
-        observation entry as rows (:meth:`feature_rows`); adapters gather their own
-        observation layouts from it. Read only."""
+        """The internal (rows, E) array of the last step: state, input, generator, outputs,
+        ``C0 w_i`` and neighbour terms as rows (:meth:`feature_rows`); adapters and the shield
+        read their own rows from it. Read only (it is the env's own state)."""
         return self._Z
 
     def close(self) -> None:
