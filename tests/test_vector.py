@@ -132,6 +132,15 @@ def test_sparse_engine_path():
     _run_side_by_side(dict(scenario=sc, max_cycles=10), [4, 5], 12, scale=1.0)
 
 
+def test_sparse_graph_path_reproduces_parallel_env():
+    # Above 128 agents: sparse -L for the neighbour terms and the consensus exponential by
+    # uniformisation, against the ParallelEnv's dense eigendecomposition; switching inside steps.
+    sc = random_scenario(140, seed=5).replace(switching=RANDOM_SWITCHING)
+    venv = vector_env(2, scenario=sc, max_cycles=12, dt=1.3)
+    assert venv.engine.sparse_graphs and venv._K == [None, None]
+    _run_side_by_side(dict(scenario=sc, max_cycles=12, dt=1.3), [4, 5], 14, scale=1.0)
+
+
 def test_int_seed_seeds_copy_k_with_seed_plus_k():
     venv = vector_env(3, max_cycles=5)
     obs, infos = venv.reset(seed=10)
