@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from trees import assert_same
 
 import posc_env
 from posc_env import scenarios
@@ -28,20 +29,6 @@ def _episode(seed, **kwargs):
     return trace
 
 
-def _same(a, b):
-    if isinstance(a, dict):
-        assert a.keys() == b.keys()
-        for k in a:
-            _same(a[k], b[k])
-    elif isinstance(a, tuple):
-        for x, y in zip(a, b, strict=True):
-            _same(x, y)
-    elif isinstance(a, np.ndarray):
-        np.testing.assert_array_equal(a, b)
-    else:
-        assert a == b
-
-
 @pytest.mark.parametrize("scenario", ["paper", "random-switching"])
 def test_same_seed_same_episode(scenario):
     sc = "paper" if scenario == "paper" else _random_switching_scenario()
@@ -49,7 +36,7 @@ def test_same_seed_same_episode(scenario):
     t1, t2 = _episode(7, **kw), _episode(7, **kw)
     assert len(t1) == len(t2) == 301
     for s1, s2 in zip(t1, t2, strict=True):
-        _same(s1, s2)
+        assert_same(s1, s2)
     t3 = _episode(8, **kw)
     assert not np.array_equal(t1[0][0]["agent_1"], t3[0][0]["agent_1"])
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from trees import assert_same, snapshot
 
 import posc_env
 from posc_env.errors import ValidationError
@@ -224,27 +225,6 @@ def test_errors():
         venv.reset(seed="x")
 
 
-def _snapshot(out):
-    """Deep copies of every array in a step's (or reset's) results."""
-    if isinstance(out, dict):
-        return {k: _snapshot(v) for k, v in out.items()}
-    if isinstance(out, tuple):
-        return tuple(_snapshot(v) for v in out)
-    return np.array(out, copy=True)
-
-
-def _assert_same(a, b):
-    if isinstance(a, dict):
-        assert a.keys() == b.keys()
-        for k in a:
-            _assert_same(a[k], b[k])
-    elif isinstance(a, tuple):
-        for x, y in zip(a, b, strict=True):
-            _assert_same(x, y)
-    else:
-        np.testing.assert_array_equal(a, b)
-
-
 def test_returned_arrays_are_never_overwritten():
     # The env reuses its large per-step arrays (vector/buffers.py) only once nothing refers to
     # them: results held by the caller, views into them and memoryviews stay as returned.
@@ -253,7 +233,7 @@ def test_returned_arrays_are_never_overwritten():
     held = [venv.reset(seed=0)]
     for _ in range(13):  # two auto-resets: final_obs / final_info held too
         held.append(venv.step(_actions(rng, venv, 50.0)))
-    snaps = [_snapshot(out) for out in held]
+    snaps = [snapshot(out) for out in held]
     views = [out[0][:, 2] for out in held]
     mviews = [memoryview(out[0]) for out in held]
     del held
@@ -263,10 +243,10 @@ def test_returned_arrays_are_never_overwritten():
         np.testing.assert_array_equal(view, snap[0][:, 2])
         np.testing.assert_array_equal(np.asarray(mv), snap[0])
     held = [venv.step(_actions(rng, venv, 50.0)) for _ in range(8)]
-    snaps = [_snapshot(out) for out in held]
+    snaps = [snapshot(out) for out in held]
     for _ in range(10):
         venv.step(_actions(rng, venv, 50.0))
-    _assert_same(tuple(held), tuple(snaps))
+    assert_same(tuple(held), tuple(snaps))
 
 
 def test_dropped_results_free_their_arrays_for_reuse():
