@@ -97,7 +97,7 @@ class Engine:
         self.C0 = scenario.pattern.C0
         self.mu = scenario.generator_gain
         self.graphs = scenario.graphs
-        #: Graphs with more agents than this are multiplied as sparse (CSR) Laplacians.
+        #: More than ``SPARSE_GRAPH_ABOVE`` agents: graphs are multiplied as CSR Laplacians.
         self.sparse_graphs = len(scenario.agents) > SPARSE_GRAPH_ABOVE
         # Agents of identical dynamics share their exponentials.
         self._type_of = np.zeros(len(agents), dtype=int)
@@ -111,11 +111,6 @@ class Engine:
         self._pat_cache: LRU = LRU(CACHE_SIZE)
         self._eig: list[tuple[Array, Array] | None] = [None] * len(self.graphs)
         self._neighbour: list[Any] = [None] * len(self.graphs)
-
-    @property
-    def laplacians(self) -> list[Array]:
-        """Dense (N, N) Laplacians of the graphs (each built on first use, then kept)."""
-        return [g.laplacian for g in self.graphs]
 
     def neighbour_matrix(self, graph: int) -> Any:
         """``-L_graph`` for products with the stacked outputs: dense up to
@@ -184,9 +179,10 @@ class Engine:
         key = (graph, h)
         pair = self._gen_cache.get(key)
         if pair is None:
+            L = self.graphs[graph].laplacian  # dense, built by the Graph on first use
             if self._eig[graph] is None:
-                self._eig[graph] = np.linalg.eigh(self.laplacians[graph])
-            E = consensus_exponential(self.laplacians[graph], self.mu, h, self._eig[graph])
+                self._eig[graph] = np.linalg.eigh(L)
+            E = consensus_exponential(L, self.mu, h, self._eig[graph])
             pair = self._gen_cache.put(key, (E, self.pattern_matrix(h).T))
         return pair
 

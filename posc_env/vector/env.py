@@ -761,7 +761,7 @@ class VectorPositiveConsensusEnv:
         elif s == self.dt:
             GW = np.matmul(self._G[g], Wc)
         else:  # a piece cut by a switching instant
-            GW = np.matmul(consensus_exponential(eng.laplacians[g], eng.mu, s), Wc)
+            GW = np.matmul(consensus_exponential(eng.graphs[g].laplacian, eng.mu, s), Wc)
         if out is None:
             return (P @ GW.reshape(n0, -1)).reshape(GW.shape)
         np.matmul(P, GW.reshape(n0, -1), out=out.reshape(n0, -1))
