@@ -9,6 +9,12 @@ Both come from one matrix exponential of the augmented matrix ``[[A, B], [0, 0]]
 For a Metzler ``A`` and ``B >= 0`` they are nonnegative; entries that come out negative by
 round-off (at most ``ROUNDOFF`` in magnitude) are set to zero, anything larger is an error.
 
+Every result is checked to be finite: matrices that are finite but so stiff or so unstable that
+the exponential over the sampling period overflows (a stable Metzler entry of ``-1e40``, an
+unstable agent over a long step) raise :class:`~posc_env.errors.DiscretisationError` naming the
+agent (the ``where`` argument of every function here) and the period ``h``, instead of
+stepping into NaN.
+
 The disturbance integral is exact for the closed forms of :mod:`posc_env.disturbance`: on a piece
 where ``d(t + s) = alpha + beta sin(w (t+s)) + gamma cos(w (t+s))``, the integral is
 ``J0 alpha + (sin(wt) Jc + cos(wt) Js) beta + (cos(wt) Jc - sin(wt) Js) gamma`` with
@@ -27,8 +33,33 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import expm
 
-from .errors import ValidationError
+from .errors import DiscretisationError, ValidationError
 from .validation import Array
+
+__all__ = [
+    "DiscretisationError",
+    "check_exponential",
+    "clip_roundoff",
+    "consensus_exponential",
+    "disturbance_kernels",
+    "quadrature_kernels",
+    "zoh",
+]
+
+
+def _prefix(where: str) -> str:
+    return f"{where}: " if where else ""
+
+
+def check_exponential(E: Array, what: str, h: float, where: str = "") -> Array:
+    """``E`` unchanged if every entry is finite, else a :class:`DiscretisationError`."""
+    if not np.isfinite(E).all():
+        raise DiscretisationError(
+            f"{_prefix(where)}{what} over the sampling period h = {h:g} s is not finite (the "
+            "matrix exponential overflows: the dynamics are too stiff or too unstable for this "
+            "period)"
+        )
+    return E
 
 #: Largest negative round-off tolerated (and zeroed) in a matrix that must be nonnegative.
 ROUNDOFF = 1e-12
@@ -45,7 +76,7 @@ def clip_roundoff(M: Array, what: str) -> Array:
     return np.where(M < 0, 0.0, M)
 
 
-def zoh(A: Array, B: Array, h: float) -> tuple[Array, Array]:
+def zoh(A: Array, B: Array, h: float, where: str = "") -> tuple[Array, Array]:
     """Exact ZOH pair ``(Ad, Bd)`` for step ``h``.
 
     Parameters
@@ -56,24 +87,34 @@ def zoh(A: Array, B: Array, h: float) -> tuple[Array, Array]:
         Nonnegative input matrix.
     h : float
         Step length in seconds.
+    where : str
+        Who the matrices belong to (``"agent_3"``), for the error message.
 
     Returns
     -------
     Ad : (n, n) ndarray
     Bd : (n, m) ndarray
+
+    Raises
+    ------
+    DiscretisationError
+        ``e^{Ah}`` or ``Bd`` is not finite.
     """
     n, m = B.shape
     M = np.zeros((n + m, n + m))
     M[:n, :n] = A
     M[:n, n:] = B
-    E = expm(M * h)
+    E = check_exponential(_expm(M * h), "the zero-order hold (e^{A h}, Bd)", h, where)
     return clip_roundoff(E[:n, :n], "e^{Ah}"), clip_roundoff(E[:n, n:], "Bd")
 
 
-def disturbance_kernels(A: Array, D: Array, h: float, omega: float) -> tuple[Array, Array, Array]:
+def disturbance_kernels(
+    A: Array, D: Array, h: float, omega: float, where: str = ""
+) -> tuple[Array, Array, Array]:
     """``(J0, Jc, Js)`` of the module docstring, each of shape (n, q).
 
     ``J0`` is nonnegative; ``Jc`` and ``Js`` are not in general (they weight a sinusoid).
+    ``where`` names the agent in the :class:`DiscretisationError` of a non-finite result.
     """
     n, q = D.shape
     c, s, o = n, n + q, n + 2 * q  # channels: cos, sin, constant
@@ -83,7 +124,7 @@ def disturbance_kernels(A: Array, D: Array, h: float, omega: float) -> tuple[Arr
     M[:n, o:] = D
     M[c:s, s:o] = -omega * np.eye(q)  # c' = -w s
     M[s:o, c:s] = omega * np.eye(q)  # s' = w c
-    E = expm(M * h)
+    E = check_exponential(_expm(M * h), "the disturbance kernel e^{A s} D", h, where)
     # Column blocks are responses to a unit initial channel: c(0)=I gives cos, s(0)=I gives
     # c = -sin, o(0)=I gives the constant.
     Jc = E[:n, c:s]
@@ -93,9 +134,11 @@ def disturbance_kernels(A: Array, D: Array, h: float, omega: float) -> tuple[Arr
 
 
 def quadrature_kernels(
-    A: Array, D: Array, h: float, nodes: int = QUAD_NODES
+    A: Array, D: Array, h: float, nodes: int = QUAD_NODES, where: str = ""
 ) -> tuple[Array, Array]:
     """Gauss--Legendre rule for ``∫_0^h e^{A(h-s)} D d(t+s) ds``.
+
+    ``where`` names the agent in the :class:`DiscretisationError` of a non-finite result.
 
     Returns
     -------
@@ -110,15 +153,19 @@ def quadrature_kernels(
     wk = 0.5 * h * w
     mats = np.stack(
         [
-            clip_roundoff(expm(A * (h - sk)), "e^{Ah}") @ D * wkk
+            clip_roundoff(_expm(A * (h - sk)), "e^{Ah}") @ D * wkk
             for sk, wkk in zip(s, wk, strict=True)
         ]
     )
-    return s, mats
+    return s, check_exponential(mats, "the quadrature weights e^{A s} D", h, where)
 
 
 def consensus_exponential(
-    laplacian: Array, mu: float, h: float, eig: tuple[Array, Array] | None = None
+    laplacian: Array,
+    mu: float,
+    h: float,
+    eig: tuple[Array, Array] | None = None,
+    where: str = "generator",
 ) -> Array:
     """``e^{-mu L h}`` for a symmetric Laplacian, by its eigendecomposition (nonnegative).
 
@@ -127,5 +174,12 @@ def consensus_exponential(
     ``eig`` is ``np.linalg.eigh(laplacian)`` when the caller has it already.
     """
     lam, V = np.linalg.eigh(laplacian) if eig is None else eig
-    E = (V * np.exp(-mu * h * lam)) @ V.T
-    return clip_roundoff(E, "e^{-mu L h}")
+    with np.errstate(over="ignore", invalid="ignore"):
+        E = (V * np.exp(-mu * h * lam)) @ V.T
+    return clip_roundoff(check_exponential(E, "e^{-mu L h}", h, where), "e^{-mu L h}")
+
+
+def _expm(M: Array) -> Array:
+    """``scipy.linalg.expm`` with its overflow warnings silenced (the caller checks finiteness)."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        return expm(M)

@@ -37,16 +37,20 @@ a paired (disturbed / undisturbed) rollout see the same realisation, and the spe
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
-from .errors import ValidationError
+from .errors import InputTypeError, ValidationError
 from .validation import (
     Array,
+    as_array,
     as_vector,
+    check_integer,
+    check_keys,
     check_nonnegative,
     check_positive_scalar,
     check_real_scalar,
@@ -227,6 +231,8 @@ class Pulse(Disturbance):
                     f"{where}: give either 'intervals' or 'width'/'period'/'count', not both"
                 )
             self.intervals = _intervals(intervals, where)
+            self._starts = [a for a, _ in self.intervals]
+            self._flat = [e for ab in self.intervals for e in ab]
             self.width = self.period = self.count = None
             return
         self.intervals = None
@@ -238,18 +244,14 @@ class Pulse(Disturbance):
             raise ValidationError(
                 f"{where}: width = {self.width:g} must not exceed period = {self.period:g}"
             )
-        if count is None:
-            self.count = None
-        elif isinstance(count, bool) or not isinstance(count, (int, np.integer)) or count < 1:
-            raise ValidationError(f"{where}: count must be a positive integer; found {count!r}")
-        else:
-            self.count = int(count)
+        self.count = None if count is None else check_integer(count, "count", where, minimum=1)
         if period is None and count is None:
             self.count = 1
 
     def _edges(self, t0: float, t1: float) -> list[float]:
-        if self.intervals is not None:
-            return [e for ab in self.intervals for e in ab if t0 < e < t1]
+        if self.intervals is not None:  # bisection: O(log n + edges found), not O(n)
+            lo = bisect.bisect_right(self._flat, t0)
+            return self._flat[lo : bisect.bisect_left(self._flat, t1, lo)]
         p, s, w = self.period, self.start, self.width
         k_last = math.inf if self.count is None else self.count - 1
         k = 0 if not math.isfinite(p) else max(0, math.floor((t0 - s) / p) - 1)
@@ -268,7 +270,8 @@ class Pulse(Disturbance):
 
     def _on(self, t: float) -> bool:
         if self.intervals is not None:
-            return any(a <= t < b for a, b in self.intervals)
+            k = bisect.bisect_right(self._starts, t) - 1
+            return k >= 0 and t < self.intervals[k][1]
         if t < self.start:
             return False
         p = self.period
@@ -331,9 +334,7 @@ class Noise(Disturbance):
         self.q = q
         self.bound = _level(bound, "bound", q, where)
         self.hold = check_time_scale(hold, "hold", where)
-        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-            raise ValidationError(f"{where}: seed must be a nonnegative integer; found {seed!r}")
-        self.seed = int(seed)
+        self.seed = check_integer(seed, "seed", where, minimum=0)
         self._rng = np.random.default_rng(self.seed)
         self._values = np.empty((0, q))
         self._zero = np.zeros(q)
@@ -429,9 +430,7 @@ def make_disturbance(spec: Any, q: int, where: str = "disturbance") -> Disturban
         raise ValidationError(
             f"{where}.kind must be one of {', '.join(repr(k) for k in fields)}; found {kind!r}"
         )
-    unknown = set(spec) - fields[kind] - {"kind"}
-    if unknown:
-        raise ValidationError(f"{where}: unknown field(s) {sorted(unknown)} for kind {kind!r}")
+    check_keys(spec, fields[kind] | {"kind"}, where, context=f" for kind {kind!r}")
     args = {k: v for k, v in spec.items() if k != "kind"}
     if kind == "none":
         return NoDisturbance(q)
@@ -445,21 +444,25 @@ def make_disturbance(spec: Any, q: int, where: str = "disturbance") -> Disturban
 
 
 def _level(value: Any, name: str, q: int, where: str) -> Array:
-    arr = np.asarray(value, dtype=float) if _num_or_seq(value) else value
-    vec = as_vector(np.broadcast_to(arr, (q,)) if np.ndim(arr) == 0 else arr, name, where, size=q)
+    arr = as_array(value, name, where, max_ndim=1, what="vector")
+    vec = as_vector(np.broadcast_to(arr, (q,)) if arr.ndim == 0 else arr, name, where, size=q)
     check_nonnegative(vec, name, where)
     return vec
 
 
 def _intervals(value: Any, where: str) -> list[tuple[float, float]]:
-    try:
-        pairs = [(float(a), float(b)) for a, b in value]
-    except (TypeError, ValueError):
-        raise ValidationError(
+    if not isinstance(value, (list, tuple, np.ndarray)):
+        raise InputTypeError(
             f"{where}: intervals must be a list of [start, end] pairs; found {value!r}"
-        ) from None
-    if not pairs:
+        )
+    arr = as_array(value, "intervals", where, max_ndim=2, what="list of [start, end] pairs")
+    if arr.size == 0:
         raise ValidationError(f"{where}: intervals must not be empty")
+    if arr.ndim != 2 or arr.shape[1] != 2:
+        raise ValidationError(
+            f"{where}: intervals must be a list of [start, end] pairs; found shape {arr.shape}"
+        )
+    pairs = [(float(a), float(b)) for a, b in arr]
     prev = 0.0
     for k, (a, b) in enumerate(pairs):
         if not (math.isfinite(a) and math.isfinite(b)) or a < prev or b <= a:
@@ -469,11 +472,3 @@ def _intervals(value: Any, where: str) -> list[tuple[float, float]]:
             )
         prev = b
     return pairs
-
-
-def _num_or_seq(v: Any) -> bool:
-    try:
-        np.asarray(v, dtype=float)
-    except (TypeError, ValueError):
-        return False
-    return True

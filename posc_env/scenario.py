@@ -15,10 +15,18 @@ from typing import Any
 import numpy as np
 
 from .disturbance import Disturbance, make_disturbance
-from .errors import ValidationError
+from .errors import InputTypeError, ValidationError
 from .systems import Agent, Pattern, check_agents
 from .topology import Graph, Switching, switching_from_spec
-from .validation import MAX_INITIAL, Array, as_vector, check_initial, check_positive_scalar
+from .validation import (
+    MAX_INITIAL,
+    Array,
+    as_array,
+    as_vector,
+    check_initial,
+    check_positive_scalar,
+    check_real_scalar,
+)
 
 
 @dataclass(frozen=True, eq=False)
@@ -107,6 +115,8 @@ class Scenario:
         w0_arr = _initial_w(w0, names, pattern.n0)
         lo, hi = _range(x0_range)
         gam = None if gamma is None else check_positive_scalar(gamma, "gamma")
+        if not isinstance(name, str):
+            raise InputTypeError(f"name must be a string; found {name!r}")
         for key, value in (
             ("agents", agents),
             ("pattern", pattern),
@@ -176,19 +186,18 @@ def _initial_w(w0: Any, names: list[str], n0: int, where: str = "w0") -> Array:
     if isinstance(w0, dict):
         unknown = set(w0) - set(names)
         if unknown:
-            raise ValidationError(f"{where}: unknown agent(s) {sorted(unknown)}")
+            raise ValidationError(f"{where}: unknown agent(s) {sorted(map(repr, unknown))}")
         missing = [a for a in names if a not in w0]
         if missing:
             raise ValidationError(f"{where}: no value for agent(s) {missing}")
         rows = [as_vector(w0[a], f"{where}[{a!r}]", "", size=n0) for a in names]
         arr = np.stack(rows)
     else:
-        try:
-            arr = np.array(w0, dtype=float)
-        except (TypeError, ValueError):
-            raise ValidationError(
+        if not isinstance(w0, (list, tuple, np.ndarray)):
+            raise InputTypeError(
                 f"{where} must be an (N, n0) array or a mapping name -> (n0,); found {w0!r}"
-            ) from None
+            )
+        arr = as_array(w0, where)
         if arr.shape != (n, n0):
             raise ValidationError(
                 f"{where} has shape {arr.shape}; expected ({n}, {n0}) (agents x pattern order)"
@@ -202,11 +211,12 @@ def _initial_w(w0: Any, names: list[str], n0: int, where: str = "w0") -> Array:
 
 
 def _range(r: Any) -> tuple[float, float]:
-    try:
-        lo, hi = (float(v) for v in r)
-    except (TypeError, ValueError):
-        raise ValidationError(f"x0_range must be a pair (low, high); found {r!r}") from None
-    if not (np.isfinite(lo) and np.isfinite(hi)) or lo < 0 or hi < lo:
+    if not isinstance(r, (list, tuple, np.ndarray)) or len(r) != 2:
+        raise (ValidationError if isinstance(r, (list, tuple, np.ndarray)) else InputTypeError)(
+            f"x0_range must be a pair (low, high); found {r!r}"
+        )
+    lo, hi = (check_real_scalar(v, f"x0_range[{k}]") for k, v in enumerate(r))
+    if lo < 0 or hi < lo:
         raise ValidationError(f"x0_range must satisfy 0 <= low <= high; found ({lo:g}, {hi:g})")
     if hi > MAX_INITIAL:
         raise ValidationError(

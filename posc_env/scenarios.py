@@ -31,6 +31,7 @@ import numpy as np
 from .errors import ValidationError
 from .scenario import Scenario
 from .systems import Agent, Pattern
+from .validation import check_keys
 
 # --- the paper's example ----------------------------------------------------------------------
 
@@ -175,19 +176,23 @@ _TOP_FIELDS = {
 }
 
 
+_AGENT_FIELDS_ORDER = ("name", "A", "B", "C", "D")
+_AGENT_FIELDS = frozenset(_AGENT_FIELDS_ORDER)
+
+
 def from_dict(spec: Any) -> Scenario:
     """Build a :class:`Scenario` from plain data (format in the module docstring).
 
     Raises
     ------
     ValidationError
-        Naming the field path of the first problem found.
+        Naming the field path of the first problem found; unknown keys are named with the
+        closest allowed one (``pattern: unknown field(s) 'c0' (did you mean 'C0'?)``).
+    InputTypeError
+        (a ``ValidationError`` and a ``TypeError``) for a value of the wrong type, such as a
+        string or bool where a number goes (see :mod:`posc_env.validation`).
     """
-    if not isinstance(spec, dict):
-        raise ValidationError(f"scenario spec must be a mapping; found {type(spec).__name__}")
-    unknown = set(spec) - _TOP_FIELDS
-    if unknown:
-        raise ValidationError(f"scenario spec: unknown field(s) {sorted(unknown)}")
+    check_keys(spec, _TOP_FIELDS, "scenario spec")
     for key in ("agents", "pattern", "graphs", "switching"):
         if key not in spec:
             raise ValidationError(f"scenario spec: missing field {key!r}")
@@ -197,20 +202,15 @@ def from_dict(spec: Any) -> Scenario:
     agents = []
     for k, a in enumerate(raw_agents):
         where = f"agents[{k}]"
-        if not isinstance(a, dict):
-            raise ValidationError(f"{where} must be a mapping with name, A, B, C, D")
-        missing = [f for f in ("name", "A", "B", "C", "D") if f not in a]
-        if missing:
-            raise ValidationError(f"{where}: missing field(s) {missing}")
-        extra = set(a) - {"name", "A", "B", "C", "D"}
-        if extra:
-            raise ValidationError(f"{where}: unknown field(s) {sorted(extra)}")
+        check_keys(a, _AGENT_FIELDS, where, _AGENT_FIELDS_ORDER, "a mapping with name, A, B, C, D")
         agents.append(
             _with_path(where, lambda a=a: Agent(a["name"], a["A"], a["B"], a["C"], a["D"]))
         )
-    pat = spec["pattern"]
-    if not isinstance(pat, dict) or set(pat) != {"A0", "C0"}:
-        raise ValidationError("pattern must be a mapping with exactly the fields 'A0' and 'C0'")
+    fields = "exactly the fields 'A0' and 'C0'"
+    pat = check_keys(spec["pattern"], {"A0", "C0"}, "pattern", what=f"a mapping with {fields}")
+    missing = [k for k in ("A0", "C0") if k not in pat]
+    if missing:
+        raise ValidationError(f"pattern must be a mapping with {fields}; missing {missing}")
     pattern = Pattern(pat["A0"], pat["C0"])
     graphs = spec["graphs"]
     if not isinstance(graphs, list):
@@ -254,4 +254,4 @@ def _with_path(where: str, build: Any) -> Any:
         return build()
     except ValidationError as exc:
         name, sep, rest = str(exc).partition(": ")
-        raise ValidationError(f"{where} ({name}): {rest}" if sep else f"{where}: {exc}") from None
+        raise type(exc)(f"{where} ({name}): {rest}" if sep else f"{where}: {exc}") from None

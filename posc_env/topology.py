@@ -27,8 +27,8 @@ import scipy.sparse
 import scipy.sparse.csgraph
 import scipy.sparse.linalg
 
-from .errors import ValidationError
-from .validation import Array, check_positive_scalar, check_time_scale
+from .errors import InputTypeError, ValidationError
+from .validation import Array, as_vector, check_keys, check_positive_scalar, check_time_scale
 
 #: Two times closer than this are the same instant (guards k*dt against a switching time).
 TIME_TOL = 1e-9
@@ -191,7 +191,7 @@ def _node(v: Any, n: int, where: str, names: Sequence[str] | None) -> int:
             raise ValidationError(f"{where}: unknown agent {v!r}")
         return list(names).index(v)
     if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
-        raise ValidationError(f"{where}: agents are indices or names; found {v!r}")
+        raise InputTypeError(f"{where}: agents are indices or names; found {v!r}")
     if not 0 <= int(v) < n:
         raise ValidationError(f"{where}: agent index {int(v)} is out of range 0..{n - 1}")
     return int(v)
@@ -200,18 +200,18 @@ def _node(v: Any, n: int, where: str, names: Sequence[str] | None) -> int:
 class Schedule:
     """The switching times of one episode: ``graph_at(t)`` and ``next_switch(t)``.
 
-    Holds ``times`` (increasing, ``times[0] = 0``) and ``graphs`` (graph index from each time on).
-    A random schedule extends itself on demand from its generator.
+    Holds ``times`` (increasing, ``times[0] = 0``) and ``graphs`` (graph index from each time
+    on). This base class is a fixed list (explicit switching); :class:`PeriodicSchedule` answers
+    in closed form and :class:`RandomSchedule` extends itself on demand from its generator.
+    Every schedule is plain data (picklable, copyable), with no closures.
     """
 
-    def __init__(self, times: list[float], graphs: list[int], extend: Any = None) -> None:
+    def __init__(self, times: list[float], graphs: list[int]) -> None:
         self.times = times
         self.graphs = graphs
-        self._extend = extend
 
     def _cover(self, t: float) -> None:
-        while self._extend is not None and self.times[-1] <= t + TIME_TOL:
-            self._extend(self)
+        """Make sure the lists reach past ``t`` (nothing to do for a fixed list)."""
 
     def graph_at(self, t: float) -> int:
         """Index of the graph active at time ``t`` (right-continuous: at a switch, the new one)."""
@@ -224,6 +224,65 @@ class Schedule:
         self._cover(t)
         k = bisect.bisect_right(self.times, t + TIME_TOL)
         return self.times[k] if k < len(self.times) else float("inf")
+
+
+class PeriodicSchedule(Schedule):
+    """``order[k % len(order)]`` on ``[k period, (k + 1) period)``, in closed form (O(1) time
+    and memory however long the episode)."""
+
+    def __init__(self, period: float, order: Sequence[int]) -> None:
+        self.period = float(period)
+        self.order = tuple(order)
+
+    @property
+    def times(self) -> list[float]:  # type: ignore[override]
+        """The first switching time, 0 (the rest follow from ``period``)."""
+        return [0.0]
+
+    @property
+    def graphs(self) -> list[int]:  # type: ignore[override]
+        return list(self.order)
+
+    def _slot(self, t: float) -> int:
+        """The largest k with ``k * period <= t + TIME_TOL`` (as a list of the products
+        ``k * period`` searched by bisection would give: the division may round either way)."""
+        x, p = t + TIME_TOL, self.period
+        if x < p:
+            return 0
+        k = math.floor(x / p)
+        while (k + 1) * p <= x:
+            k += 1
+        while k > 0 and k * p > x:
+            k -= 1
+        return k
+
+    def graph_at(self, t: float) -> int:
+        return self.order[self._slot(t) % len(self.order)]
+
+    def next_switch(self, t: float) -> float:
+        return (self._slot(t) + 1) * self.period
+
+
+class RandomSchedule(Schedule):
+    """Dwell times uniform in ``[lo, hi]``, each next graph uniform among the other ``p - 1``,
+    drawn from ``rng`` (the env's generator) in blocks of ``BLOCK`` as the episode needs them."""
+
+    BLOCK = 64
+
+    def __init__(self, lo: float, hi: float, p: int, rng: np.random.Generator) -> None:
+        self.lo, self.hi, self.p, self.rng = float(lo), float(hi), int(p), rng
+        super().__init__([0.0], [int(rng.integers(p))])
+
+    def _cover(self, t: float) -> None:
+        while self.times[-1] <= t + TIME_TOL:
+            self._extend()
+
+    def _extend(self) -> None:
+        rng, p = self.rng, self.p
+        for _ in range(self.BLOCK):
+            self.times.append(self.times[-1] + float(rng.uniform(self.lo, self.hi)))
+            nxt = int(rng.integers(p - 1)) if p > 1 else 0
+            self.graphs.append(nxt + (nxt >= self.graphs[-1]) if p > 1 else 0)
 
 
 class Switching:
@@ -251,22 +310,15 @@ class PeriodicSwitching(Switching):
     ) -> None:
         self.period = check_time_scale(period, "period", where)
         self.order = tuple(
-            _graph_index(g, n_graphs, f"{where}.order[{k}]") for k, g in enumerate(order)
+            _graph_index(g, n_graphs, f"{where}.order[{k}]")
+            for k, g in enumerate(_index_list(order, f"{where}.order"))
         )
         if not self.order:
             raise ValidationError(f"{where}.order: at least one graph is required")
         self.n_graphs = n_graphs
 
     def schedule(self, rng: np.random.Generator) -> Schedule:
-        period, order = self.period, self.order
-
-        def extend(s: Schedule) -> None:
-            for _ in range(64):
-                k = len(s.times)
-                s.times.append(k * period)
-                s.graphs.append(order[k % len(order)])
-
-        return Schedule([0.0], [order[0]], extend)
+        return PeriodicSchedule(self.period, self.order)
 
     @property
     def time_scale(self) -> float:
@@ -287,7 +339,8 @@ class ExplicitSwitching(Switching):
         min_dwell: float | None = None,
         where: str = "switching",
     ) -> None:
-        ts = [float(t) for t in times]
+        ts = [float(t) for t in as_vector(times, "times", where)]
+        graphs = _index_list(graphs, f"{where}.graphs")
         if len(ts) != len(graphs) or not ts:
             raise ValidationError(
                 f"{where}: times and graphs must be non-empty and of equal length; found "
@@ -345,15 +398,7 @@ class RandomSwitching(Switching):
         self.n_graphs = n_graphs
 
     def schedule(self, rng: np.random.Generator) -> Schedule:
-        lo, hi, p = self.min_dwell, self.max_dwell, self.n_graphs
-
-        def extend(s: Schedule) -> None:
-            for _ in range(64):
-                s.times.append(s.times[-1] + float(rng.uniform(lo, hi)))
-                nxt = int(rng.integers(p - 1)) if p > 1 else 0
-                s.graphs.append(nxt + (nxt >= s.graphs[-1]) if p > 1 else 0)
-
-        return Schedule([0.0], [int(rng.integers(p))], extend)
+        return RandomSchedule(self.min_dwell, self.max_dwell, self.n_graphs, rng)
 
     @property
     def time_scale(self) -> float:
@@ -379,25 +424,33 @@ def switching_from_spec(spec: Any, n_graphs: int, where: str = "switching") -> S
         raise ValidationError(
             f"{where}.kind must be one of 'periodic', 'explicit', 'random'; found {kind!r}"
         )
-    unknown = set(spec) - keys[kind]
-    if unknown:
-        raise ValidationError(f"{where}: unknown field(s) {sorted(unknown)} for kind {kind!r}")
-    try:
-        if kind == "periodic":
-            order = spec.get("order", list(range(n_graphs)))
-            return PeriodicSwitching(spec["period"], order, n_graphs, where)
-        if kind == "explicit":
-            return ExplicitSwitching(
-                spec["times"], spec["graphs"], n_graphs, spec.get("min_dwell"), where
-            )
-        return RandomSwitching(spec["min_dwell"], spec.get("max_dwell"), n_graphs, where)
-    except KeyError as exc:
-        raise ValidationError(f"{where}: missing field {exc.args[0]!r} for kind {kind!r}") from None
-    except TypeError as exc:
-        raise ValidationError(f"{where}: malformed field ({exc})") from None
+    check_keys(spec, keys[kind], where, context=f" for kind {kind!r}")
+    required = {"periodic": ("period",), "explicit": ("times", "graphs"), "random": ("min_dwell",)}
+    for key in required[kind]:
+        if key not in spec:
+            raise ValidationError(f"{where}: missing field {key!r} for kind {kind!r}")
+    if kind == "periodic":
+        order = spec.get("order", list(range(n_graphs)))
+        return PeriodicSwitching(spec["period"], order, n_graphs, where)
+    if kind == "explicit":
+        return ExplicitSwitching(
+            spec["times"], spec["graphs"], n_graphs, spec.get("min_dwell"), where
+        )
+    return RandomSwitching(spec["min_dwell"], spec.get("max_dwell"), n_graphs, where)
+
+
+def _index_list(value: Any, where: str) -> list[Any]:
+    """A list, tuple or 1-D array of graph indices (checked one by one by the caller)."""
+    if isinstance(value, np.ndarray) and value.ndim == 1:
+        return list(value)
+    if not isinstance(value, (list, tuple)):
+        raise InputTypeError(f"{where} must be a list of graph indices; found {value!r}")
+    return list(value)
 
 
 def _graph_index(g: Any, n_graphs: int, where: str) -> int:
-    if isinstance(g, bool) or not isinstance(g, (int, np.integer)) or not 0 <= int(g) < n_graphs:
+    if isinstance(g, (bool, np.bool_)) or not isinstance(g, (int, np.integer)):
+        raise InputTypeError(f"{where}: graph index must be in 0..{n_graphs - 1}; found {g!r}")
+    if not 0 <= int(g) < n_graphs:
         raise ValidationError(f"{where}: graph index must be in 0..{n_graphs - 1}; found {g!r}")
     return int(g)

@@ -3,46 +3,134 @@
 All helpers take a ``where`` prefix (``"agent_3"``, ``"pattern"``, ``"agents[2]"``) and a
 matrix name, and raise :class:`~posc_env.errors.ValidationError` with a message of the form
 ``"agent_3: B has 3 rows; expected 2 (the order of A)"``.
+
+The type rule for numbers (one rule, applied by every helper here and so by every field)
+---------------------------------------------------------------------------------------
+- A number is a Python ``int`` or ``float``, a numpy integer or floating scalar, or a 0-d
+  numpy array of such a dtype. A matrix or vector is a (nested) list/tuple of numbers or a
+  numpy array of an integer or floating dtype.
+- **Strings are not numbers**: ``dt="0.1"``, ``x0_range="07"`` or ``A=[["1"]]`` raise
+  :class:`~posc_env.errors.InputTypeError` naming the field (files are parsed by YAML/JSON,
+  which already turn ``0.1`` into a float; quoting a number there is a mistake to report).
+- **Booleans are not numbers**: ``True`` where a number goes (``generator_gain=True``,
+  ``B=[[True]]``, an array of dtype bool) raises :class:`~posc_env.errors.InputTypeError`.
+- ``None``, mappings, sets and any other object where a number goes: the same error.
+- An integer field (:func:`check_integer`) refuses floats too (``count=2.0``), by type.
+- A number outside the float range (``10**400``) or not finite raises
+  :class:`~posc_env.errors.ValidationError` naming the field (never a raw ``OverflowError``).
+
+:class:`~posc_env.errors.InputTypeError` subclasses both ``ValidationError`` (a ``ValueError``)
+and ``TypeError``.
 """
 
 from __future__ import annotations
 
+import difflib
+import math
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from .errors import ValidationError
+from .errors import InputTypeError, ValidationError
 
 Array = NDArray[np.float64]
+
+#: Largest finite float64.
+FLOAT_MAX = float(np.finfo(np.float64).max)
 
 
 def _prefix(where: str) -> str:
     return f"{where}: " if where else ""
 
 
+def is_number(value: Any) -> bool:
+    """Whether ``value`` counts as a number under the module's type rule (not its range)."""
+    if isinstance(value, np.ndarray):
+        return value.ndim == 0 and value.dtype.kind in "iuf"
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(
+        value, (bool, np.bool_)
+    )
+
+
+def _describe(value: Any) -> str:
+    text = repr(value) if not isinstance(value, int) else _int_repr(value)
+    text = text if len(text) <= 60 else text[:57] + "..."
+    return f"{text} ({type(value).__name__})"
+
+
+def _int_repr(value: int) -> str:
+    digits = value.bit_length() * math.log10(2)
+    return str(value) if digits < 30 else f"an integer of about 10^{int(digits)}"
+
+
+def _check_leaves(
+    value: Any, name: str, where: str, pos: tuple[int, ...], depth: int, what: str
+) -> None:
+    """Every leaf of a nested list/tuple a number inside the float range (type rule)."""
+    if isinstance(value, (list, tuple)) or (isinstance(value, np.ndarray) and value.ndim > 0):
+        if len(pos) >= depth:
+            raise ValidationError(
+                f"{_prefix(where)}{name} must be {_shape_word(depth)}; found more than {depth} "
+                "dimension(s)"
+            )
+        if isinstance(value, np.ndarray) and value.dtype.kind in "iuf":
+            return
+        for k, item in enumerate(value):
+            _check_leaves(item, name, where, (*pos, k), depth, what)
+        return
+    idx = _index(pos) if pos else ""
+    if not is_number(value):
+        raise InputTypeError(
+            f"{_prefix(where)}{name} is not a numeric {what}: {name}{idx} must be a number; "
+            f"found {_describe(value)}"
+        )
+    if isinstance(value, (int, np.integer)) and abs(int(value)) > FLOAT_MAX:
+        raise ValidationError(
+            f"{_prefix(where)}{name}{idx} = {_int_repr(int(value))} is outside the float range"
+        )
+
+
+def _shape_word(ndim: int) -> str:
+    return {0: "a number", 1: "a vector"}.get(ndim, f"{ndim}-D")
+
+
+def as_array(
+    value: Any, name: str, where: str = "", max_ndim: int = 2, what: str = "array"
+) -> Array:
+    """``value`` as a float64 array, under the module's type rule (no shape or finiteness
+    check); at most ``max_ndim`` dimensions. ``what`` names the kind in messages."""
+    if isinstance(value, np.ndarray) and value.dtype.kind not in "iufO":
+        raise InputTypeError(
+            f"{_prefix(where)}{name} is not a numeric {what}: found an array of dtype {value.dtype}"
+        )
+    _check_leaves(value, name, where, (), max_ndim, what)
+    try:
+        with np.errstate(over="ignore"):
+            arr = np.array(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValidationError(f"{_prefix(where)}{name} is not a numeric {what} ({exc})") from None
+    if arr.ndim > max_ndim:
+        raise ValidationError(
+            f"{_prefix(where)}{name} must be {_shape_word(max_ndim)}; found {arr.ndim} dimensions"
+        )
+    return arr
+
+
 def as_matrix(value: Any, name: str, where: str = "") -> Array:
     """Return ``value`` as a finite 2-D float64 array (a 1-D input becomes one row)."""
-    try:
-        arr = np.array(value, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise ValidationError(f"{_prefix(where)}{name} is not a numeric matrix ({exc})") from None
+    arr = as_array(value, name, where, max_ndim=2, what="matrix")
     if arr.ndim == 0:
         arr = arr.reshape(1, 1)
     elif arr.ndim == 1:
         arr = arr.reshape(1, -1)
-    elif arr.ndim != 2:
-        raise ValidationError(f"{_prefix(where)}{name} must be 2-D; found {arr.ndim} dimensions")
     check_finite(arr, name, where)
     return arr
 
 
 def as_vector(value: Any, name: str, where: str = "", size: int | None = None) -> Array:
     """Return ``value`` as a finite 1-D float64 array, optionally of a given size."""
-    try:
-        arr = np.array(value, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise ValidationError(f"{_prefix(where)}{name} is not a numeric vector ({exc})") from None
+    arr = as_array(value, name, where, max_ndim=2, what="vector")
     if arr.ndim == 0:
         arr = arr.reshape(1)
     if arr.ndim != 1:
@@ -149,24 +237,81 @@ def check_time_scale(value: Any, name: str, where: str = "") -> float:
 
 
 def check_real_scalar(value: Any, name: str, where: str = "") -> float:
-    """A finite real number."""
-    if isinstance(value, bool):
-        raise ValidationError(f"{_prefix(where)}{name} must be a number; found {value!r}")
+    """A finite real number (type rule of the module docstring)."""
+    if not is_number(value):
+        raise InputTypeError(f"{_prefix(where)}{name} must be a number; found {_describe(value)}")
     try:
         v = float(value)
-    except (TypeError, ValueError):
-        raise ValidationError(f"{_prefix(where)}{name} must be a number; found {value!r}") from None
-    if not np.isfinite(v):
+    except OverflowError:
+        raise ValidationError(
+            f"{_prefix(where)}{name} = {_int_repr(int(value))} is outside the float range"
+        ) from None
+    if not math.isfinite(v):
         raise ValidationError(f"{_prefix(where)}{name} must be finite; found {value!r}")
     return v
 
 
+def check_integer(value: Any, name: str, where: str = "", minimum: int | None = None) -> int:
+    """A Python or numpy integer (not a bool, float or string), at least ``minimum``."""
+    desc = {None: "an integer", 0: "a nonnegative integer", 1: "a positive integer"}.get(
+        minimum, f"an integer >= {minimum}"
+    )
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+        raise InputTypeError(f"{_prefix(where)}{name} must be {desc}; found {_describe(value)}")
+    if minimum is not None and value < minimum:
+        raise ValidationError(f"{_prefix(where)}{name} must be {desc}; found {int(value)}")
+    return int(value)
+
+
 def check_choice(value: Any, name: str, choices: tuple[str, ...], where: str = "") -> str:
     """One of a fixed set of strings."""
-    if not isinstance(value, str) or value not in choices:
+    if not isinstance(value, str):
+        options = ", ".join(repr(c) for c in choices)
+        raise InputTypeError(
+            f"{_prefix(where)}{name} must be one of {options}; found {_describe(value)}"
+        )
+    if value not in choices:
         options = ", ".join(repr(c) for c in choices)
         raise ValidationError(f"{_prefix(where)}{name} must be one of {options}; found {value!r}")
     return value
+
+
+def check_keys(
+    mapping: Any,
+    allowed: set[str] | frozenset[str],
+    where: str,
+    required: tuple[str, ...] = (),
+    what: str = "",
+    context: str = "",
+) -> dict[Any, Any]:
+    """A mapping whose keys are all in ``allowed`` and include ``required``.
+
+    Unknown keys are named, with the closest allowed key when one is near (a typo: ``c0`` ->
+    ``C0``, ``DD`` -> ``D``): ``"pattern: unknown field(s) ['c0'] (did you mean 'C0'?)"``.
+    ``what`` describes the expected mapping in the type error, ``context`` follows the list
+    of unknown fields (``" for kind 'noise'"``).
+    """
+    if not isinstance(mapping, dict):
+        desc = what or "a mapping"
+        raise InputTypeError(f"{where} must be {desc}; found {type(mapping).__name__}")
+    unknown = sorted((k for k in mapping if k not in allowed), key=str)
+    if unknown:
+        names = sorted(allowed)
+        hints = []
+        for k in unknown:
+            near = difflib.get_close_matches(str(k), names, n=1, cutoff=0.5)
+            near = near or [a for a in names if a.lower() == str(k).lower()]
+            if near:
+                hints.append(f"{near[0]!r} for {k!r}" if len(unknown) > 1 else repr(near[0]))
+        hint = f" (did you mean {', '.join(hints)}?)" if hints else ""
+        listed = "[" + ", ".join(repr(k) for k in unknown) + "]"
+        raise ValidationError(
+            f"{where}: unknown field(s) {listed}{context}{hint}; allowed: {', '.join(names)}"
+        )
+    missing = [k for k in required if k not in mapping]
+    if missing:
+        raise ValidationError(f"{where}: missing field(s) {missing}{context}")
+    return mapping
 
 
 def _index(pos: Any) -> str:
