@@ -13,7 +13,11 @@ graphs, switching, disturbance, generator gain, ``w0``, ``x0_range``, ``gamma``)
     generator_gain: 2.0
     w0: {a: [1.0], b: [2.0]}
 
-``.yaml`` / ``.yml`` files are read with ``yaml.safe_load``, ``.json`` with :mod:`json`. Every
+``.yaml`` / ``.yml`` files are read with PyYAML's safe loader *without aliases*: an anchor
+(``&a``) and its aliases (``*a``) would let a file of a few hundred bytes expand into billions of
+nodes (the "billion laughs"), so any alias is refused with the line it is on; a scenario file
+never needs one. ``.json`` files are read with :mod:`json`. Files above :data:`MAX_FILE_BYTES`
+and documents nested deeper than Python's recursion limit are refused too. Every
 error names the file and the field: ``my.yaml: agents[2] (agent_3): B must be nonnegative;
 B[1, 0] = -0.5 is negative``. What the format does not carry is not saved: a scenario's
 ``published`` design data, and callable disturbances (an error).
@@ -33,6 +37,29 @@ from .scenarios import from_dict, to_dict
 __all__ = ["load", "save"]
 
 FORMATS = {".yaml": "yaml", ".yml": "yaml", ".json": "json"}
+
+#: Largest scenario file read (bytes). A scenario of 10,000 agents with 3x3 matrices is about
+#: 2 MB in JSON; 64 MB leaves room for far more and bounds the parse.
+MAX_FILE_BYTES = 64 * 2**20
+
+
+def _yaml_loader() -> Any:
+    """PyYAML's SafeLoader, refusing aliases (so the document cannot expand beyond its size)."""
+    import yaml
+
+    class NoAliasSafeLoader(yaml.SafeLoader):
+        def compose_node(self, parent: Any, index: Any) -> Any:
+            if self.check_event(yaml.AliasEvent):
+                event = self.peek_event()
+                raise yaml.composer.ComposerError(
+                    None,
+                    None,
+                    f"YAML aliases (*{event.anchor}) are not accepted in scenario files",
+                    event.start_mark,
+                )
+            return super().compose_node(parent, index)
+
+    return NoAliasSafeLoader
 
 
 def _format(path: Path) -> str:
@@ -66,17 +93,29 @@ def load(path: str | os.PathLike[str]) -> Scenario:
     """
     p = Path(path)
     fmt = _format(p)
-    text = p.read_text(encoding="utf-8")
+    size = p.stat().st_size
+    if size > MAX_FILE_BYTES:
+        raise ValidationError(
+            f"{p}: the file has {size} bytes; scenario files are limited to {MAX_FILE_BYTES}"
+        )
+    try:
+        text = p.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise ValidationError(f"{p}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
     if fmt == "yaml":
         import yaml
 
         try:
-            spec = yaml.safe_load(text)
+            spec = yaml.load(text, Loader=_yaml_loader())  # noqa: S506 (a SafeLoader subclass)
         except yaml.YAMLError as exc:
             mark = getattr(exc, "problem_mark", None)
             where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark else ""
             problem = getattr(exc, "problem", None) or str(exc)
             raise ValidationError(f"{p}: not valid YAML{where}: {problem}") from None
+        except RecursionError:
+            raise ValidationError(f"{p}: the YAML document is nested too deeply") from None
+        except ValueError as exc:  # e.g. an integer literal beyond Python's digit limit
+            raise ValidationError(f"{p}: not a valid YAML value: {exc}") from None
     else:
         try:
             spec = json.loads(text)
@@ -84,10 +123,16 @@ def load(path: str | os.PathLike[str]) -> Scenario:
             raise ValidationError(
                 f"{p}: not valid JSON (line {exc.lineno}, column {exc.colno}): {exc.msg}"
             ) from None
+        except RecursionError:
+            raise ValidationError(f"{p}: the JSON document is nested too deeply") from None
+        except ValueError as exc:  # e.g. an integer literal beyond Python's digit limit
+            raise ValidationError(f"{p}: not a valid JSON value: {exc}") from None
     try:
         return from_dict(spec)
     except ValidationError as exc:
-        raise ValidationError(f"{p}: {exc}") from None
+        raise type(exc)(f"{p}: {exc}") from None
+    except RecursionError:
+        raise ValidationError(f"{p}: the document is nested too deeply") from None
 
 
 def save(scenario: Scenario, path: str | os.PathLike[str]) -> Path:
@@ -111,7 +156,7 @@ def save(scenario: Scenario, path: str | os.PathLike[str]) -> Path:
     try:
         spec: dict[str, Any] = to_dict(scenario)
     except ValidationError as exc:
-        raise ValidationError(f"{p}: {exc}") from None
+        raise type(exc)(f"{p}: {exc}") from None
     if fmt == "yaml":
         import yaml
 
