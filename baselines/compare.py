@@ -1,8 +1,9 @@
 """Benchmark every policy on the same seeded episodes, with and without the disturbance.
 
-    python -m baselines.compare              # shipped checkpoints, 20 episodes (< 10 min, 2 cores)
-    python -m baselines.compare --retrain    # train 3 seeds of PPO and SAC afresh first
-    python -m baselines.compare --quick      # whole pipeline on a tiny budget (tests; < 2 min)
+    python -m baselines.compare               # shipped checkpoints/, 20 episodes -> runs/compare/
+    python -m baselines.compare --out results # the same, into the tracked results/ folder
+    python -m baselines.compare --retrain     # train 3 seeds of PPO and SAC afresh first
+    python -m baselines.compare --quick       # the pipeline on a tiny budget -> runs/compare-quick/
 
 Policies: zero input, local proportional consensus (:mod:`posc_env.baselines`), the reference
 controller (:class:`posc_env.control.policy.ReferencePolicy`: output and state feedback, designed
@@ -19,19 +20,28 @@ Episode k of every policy starts from the env's seed ``eval_seed + k``: the same
 and switching schedule for every policy, run twice -- with ``d = 0`` and with
 ``d = |sin(0.01 t)|`` -- so the pair gives the empirical L2 gain
 ``sqrt(∫||e_d - e_0||^2 / ∫||d||^2)`` (worst agent; see :func:`posc_env.metrics.l2_gain`).
-All runs use the benchmark env :data:`train.common.BENCH_ENV` (dt = 0.4 s, 250 steps).
+All runs use the benchmark env config ``"bench-v0"`` of :mod:`posc_env.configs` (dt = 0.4 s,
+250 steps), on the paper's scenario or the one ``--scenario`` names.
 
-Writes ``benchmark.md``, ``benchmark.csv``, ``benchmark.json``, ``learning_curves.png`` and
-``trajectories.png`` to ``--out`` and prints the tables. Means carry 95% percentile-bootstrap
-intervals (seeded): over episodes, and for the RL rows over training seeds first and then
-episodes within each drawn seed, so seed-to-seed spread widens the interval.
+Writes ``benchmark.md``, ``benchmark.csv``, ``benchmark.json`` (deterministic: the same
+checkpoints and arguments give the same files), ``timing.json`` (wall times, date, load),
+``learning_curves.png`` and ``trajectories.png`` to ``--out`` and prints the tables. Means carry
+95% percentile-bootstrap intervals (seeded): over episodes, and for the RL rows over training
+seeds first and then episodes within each drawn seed, so seed-to-seed spread widens the interval.
+
+The RL checkpoints are ``checkpoints/<algo>_s<seed>`` as shipped; ``--retrain`` and ``--quick``
+train them afresh by running ``python -m train.ppo`` / ``train.sac`` (from the repository root),
+into ``<out>/checkpoints`` and a temporary folder respectively.
 """
 
 from __future__ import annotations
 
 import csv
+import datetime
 import json
 import math
+import os
+import subprocess
 import sys
 import tempfile
 import time
@@ -42,42 +52,62 @@ from typing import Any
 import numpy as np
 
 import posc_env
-from posc_env import metrics
+from posc_env import cli, configs, metrics
 from posc_env.baselines import CONSENSUS_GAIN, ConsensusPolicy, ZeroPolicy
 from posc_env.errors import ValidationError
-from train import common
 
+PROG = "python -m baselines.compare"
+REPO = Path(__file__).resolve().parent.parent
 DISTURBANCES = ("none", "abs_sin")
 D_LABEL = {"none": "d = 0", "abs_sin": "d = |sin(0.01 t)|"}
 RL_ALGOS = ("ppo", "sac")
 #: Relative plant perturbations of the robustness section.
 ROBUST_RELS = (0.1, 0.3)
+#: The env config every policy is evaluated on (and the train scripts train on).
+CONFIG = "bench-v0"
+#: Where the outputs go unless ``--out`` says otherwise (``runs/`` is not tracked by git).
+DEFAULT_OUT = {False: "runs/compare", True: "runs/compare-quick"}
+#: The shipped RL checkpoints.
+SHIPPED = "checkpoints"
 
 
 @dataclass
 class Args:
     episodes: int = 20
-    """evaluation episodes per policy (per training seed for the RL rows)"""
+    """evaluation episodes per policy (per training seed for the RL rows; 3 with --quick)"""
     train_seeds: int = 3
     """training seeds per RL algorithm (checkpoints <algo>_s0 ... _s<n-1>)"""
     eval_seed: int = 10_000
     """episode k resets the env with seed eval_seed + k (disjoint from training seeds)"""
-    checkpoints: str = "checkpoints"
-    """folder with the <algo>_s<seed> checkpoint folders"""
-    out: str = "results"
-    """where the tables and plots go"""
+    scenario: str = "paper"
+    """'paper' or the path of a YAML/JSON scenario file (posc_env.io.load); the checkpoints
+    must have been trained on it (python -m train.ppo --scenario FILE)"""
+    checkpoints: str = ""
+    """folder with the <algo>_s<seed> checkpoint folders (default: the shipped checkpoints/;
+    with --retrain <out>/checkpoints, with --quick a temporary folder, both trained afresh)"""
+    out: str = ""
+    """where the tables and plots go (default: runs/compare, runs/compare-quick with --quick;
+    pass --out results to update the tracked results/ folder)"""
     retrain: bool = False
-    """train the RL checkpoints afresh (train.ppo / train.sac defaults) before evaluating"""
+    """train the RL checkpoints afresh (python -m train.ppo / train.sac defaults) first"""
     quick: bool = False
-    """tiny budget: train tiny models into a temp dir, few episodes (for the tests)"""
+    """tiny budget: train tiny models, 3 episodes, 200 bootstrap resamples (a smoke run)"""
     bootstrap: int = 2000
-    """bootstrap resamples for the confidence intervals"""
+    """bootstrap resamples for the confidence intervals (200 with --quick)"""
     ci_seed: int = 0
     """seed of the bootstrap"""
     plots: bool = True
     """draw learning_curves.png and trajectories.png (needs matplotlib)"""
     progress_bar: bool = True
     """show a progress bar"""
+    blas_threads: str = "1"
+    """BLAS threads of numpy/scipy ('default': the libraries' choice; set by re-running the
+    command with OPENBLAS_NUM_THREADS, OMP_NUM_THREADS and MKL_NUM_THREADS)"""
+
+
+def env_config(scenario: str = "paper") -> dict[str, Any]:
+    """The benchmark's env keyword arguments (:data:`CONFIG`) on ``scenario``."""
+    return {**configs.get(CONFIG), "scenario": scenario}
 
 
 # --- the policies -------------------------------------------------------------------------------
@@ -94,15 +124,16 @@ class Entry:
     shield: bool = False  # run inside the positivity shield
 
 
-def reference_entries() -> tuple[list[Entry], str | None]:
-    """The reference controller's four variants (or none, with the reason)."""
+def reference_entries(published: bool = True) -> tuple[list[Entry], str | None]:
+    """The reference controller's four variants (or none, with the reason); without
+    ``published`` gains (a scenario other than the paper's) the two with designed gains."""
     try:
         from posc_env.control.policy import ReferencePolicy
     except ImportError as exc:  # pragma: no cover - depends on the control extra
         return [], f"reference controller unavailable: {exc}"
     out = []
     for fb in ("output", "state"):
-        for gains in ("designed", "paper"):
+        for gains in ("designed", "paper") if published else ("designed",):
             out.append(
                 Entry(
                     f"reference_{fb}_{gains}",
@@ -114,7 +145,8 @@ def reference_entries() -> tuple[list[Entry], str | None]:
     return out, None
 
 
-def rl_entries(ckpt_root: Path, seeds: int) -> list[Entry]:
+def rl_entries(ckpt_root: Path, seeds: int, env: dict[str, Any]) -> list[Entry]:
+    """The RL rows from ``ckpt_root/<algo>_s<seed>``, each checked to be trained on ``env``."""
     from posc_env.sb3 import load_checkpoint
 
     out = []
@@ -125,13 +157,14 @@ def rl_entries(ckpt_root: Path, seeds: int) -> list[Entry]:
             if not (folder / "config.json").is_file():
                 raise ValidationError(
                     f"checkpoint {folder} not found; train it with `python -m train.{algo} "
-                    f"--seed {s}` or run `python -m baselines.compare --retrain`"
+                    f"--seed {s} --save-dir {folder}` or run `python -m baselines.compare "
+                    "--retrain`"
                 )
             cfg = json.loads((folder / "config.json").read_text())
-            if cfg["env"] != common.BENCH_ENV:
+            if cfg["env"] != env:
                 raise ValidationError(
                     f"checkpoint {folder} was trained on env {cfg['env']}; the benchmark "
-                    f"evaluates on {common.BENCH_ENV}"
+                    f"evaluates on {env}"
                 )
             builds.append((s, lambda env, f=folder: load_checkpoint(f, env)))
         n = len(builds)
@@ -142,7 +175,9 @@ def rl_entries(ckpt_root: Path, seeds: int) -> list[Entry]:
     return out
 
 
-def all_entries(ckpt_root: Path, seeds: int) -> tuple[list[Entry], list[str]]:
+def all_entries(
+    ckpt_root: Path, seeds: int, env: dict[str, Any], published: bool = True
+) -> tuple[list[Entry], list[str]]:
     notes = []
     entries = [
         Entry("zero", "zero input", "heuristic", ZeroPolicy),
@@ -153,11 +188,11 @@ def all_entries(ckpt_root: Path, seeds: int) -> tuple[list[Entry], list[str]]:
             ConsensusPolicy,
         ),
     ]
-    ref, why = reference_entries()
+    ref, why = reference_entries(published)
     entries += ref
     if why:
         notes.append(why)
-    entries += rl_entries(ckpt_root, seeds)
+    entries += rl_entries(ckpt_root, seeds, env)
     return entries, notes
 
 
@@ -169,18 +204,28 @@ QUICK_TRAIN = {
 }
 
 
-def train_all(root: Path, seeds: int, quick: bool, progress: bool) -> dict[str, float]:
-    """Train ``seeds`` seeds of PPO and SAC into ``root`` (one at a time); wall time per run."""
-    from train import ppo, sac
-
+def train_all(
+    root: Path, seeds: int, quick: bool, progress: bool, scenario: str = "paper"
+) -> dict[str, float]:
+    """Train ``seeds`` seeds of PPO and SAC into ``root`` (one at a time) by running
+    ``python -m train.<algo>`` from the repository root; wall time per run."""
     walls = {}
-    for algo, mod in (("ppo", ppo), ("sac", sac)):
+    for algo in RL_ALGOS:
         for s in range(seeds):
-            argv = ["--seed", str(s), "--save-dir", str(root / f"{algo}_s{s}")]
-            argv += ["--progress-bar", str(progress and not quick).lower()]
+            folder = (root / f"{algo}_s{s}").resolve()
+            cmd = [sys.executable, "-m", f"train.{algo}", "--seed", str(s)]
+            cmd += ["--save-dir", str(folder), "--scenario", scenario]
+            cmd += ["--progress-bar", str(progress and not quick).lower()]
             if quick:
-                argv += QUICK_TRAIN[algo] + ["--tensorboard", "false"]
-            cfg = mod.main(argv)
+                cmd += [*QUICK_TRAIN[algo], "--tensorboard", "false"]
+            done = subprocess.run(cmd, cwd=REPO, capture_output=quick, text=True, check=False)
+            if done.returncode != 0:
+                tail = (done.stderr or "").strip().splitlines()[-1:] if quick else []
+                raise ValidationError(
+                    f"training failed ({' '.join(cmd[1:])}): exit {done.returncode}"
+                    + (f": {tail[0]}" if tail else "")
+                )
+            cfg = json.loads((folder / "config.json").read_text())
             walls[f"{algo}_s{s}"] = cfg["wall_time_s"]
     return walls
 
@@ -188,10 +233,12 @@ def train_all(root: Path, seeds: int, quick: bool, progress: bool) -> dict[str, 
 # --- evaluation -----------------------------------------------------------------------------------
 
 
-def bench_env(disturbance: str, scenario: Any = None) -> Any:
-    kwargs = dict(common.BENCH_ENV)
-    if scenario is not None:
-        kwargs["scenario"] = scenario
+def bench_env(disturbance: str, env: dict[str, Any], plant: Any = None) -> Any:
+    """The benchmark env of the (resolved) keyword arguments ``env``; ``plant`` replaces its
+    scenario (a perturbed copy)."""
+    kwargs = dict(env)
+    if plant is not None:
+        kwargs["scenario"] = plant
     return posc_env.parallel_env(disturbance=disturbance, **kwargs)
 
 
@@ -245,9 +292,9 @@ def _paired(envs: dict[str, Any], pols: dict[str, Any], e: Entry, seed: int) -> 
     return out
 
 
-def _policies(entries: list[Entry]) -> list[tuple[Entry, int, dict[str, Any]]]:
+def _policies(entries: list[Entry], env: dict[str, Any]) -> list[tuple[Entry, int, dict[str, Any]]]:
     """Every (entry, group, {disturbance: policy}), built once on the nominal bench envs."""
-    envs = {d: bench_env(d) for d in DISTURBANCES}
+    envs = {d: bench_env(d, env) for d in DISTURBANCES}
     out = []
     for e in entries:
         groups = e.build if e.kind == "rl" else [(0, e.build)]
@@ -257,12 +304,17 @@ def _policies(entries: list[Entry]) -> list[tuple[Entry, int, dict[str, Any]]]:
 
 
 def evaluate(
-    entries: list[Entry], episodes: int, eval_seed: int, bar: Any, policies: Any = None
+    entries: list[Entry],
+    episodes: int,
+    eval_seed: int,
+    bar: Any,
+    env: dict[str, Any],
+    policies: Any = None,
 ) -> dict[str, Any]:
     """Scores[key][group] = list of per-episode score dicts (group = training seed or 0)."""
-    envs = {d: bench_env(d) for d in DISTURBANCES}
+    envs = {d: bench_env(d, env) for d in DISTURBANCES}
     scores: dict[str, Any] = {}
-    for e, g, pols in policies if policies is not None else _policies(entries):
+    for e, g, pols in policies if policies is not None else _policies(entries, env):
         eps = []
         for k in range(episodes):
             eps.append(_paired(envs, pols, e, eval_seed + k))
@@ -272,19 +324,24 @@ def evaluate(
 
 
 def evaluate_robust(
-    entries: list[Entry], episodes: int, eval_seed: int, bar: Any, policies: Any
+    entries: list[Entry],
+    episodes: int,
+    eval_seed: int,
+    bar: Any,
+    env: dict[str, Any],
+    policies: Any,
 ) -> dict[str, Any]:
     """Scores[rel][key][group] on perturbed plants (module docstring), nominal policies."""
     from posc_env import scenarios
 
-    nominal = bench_env("none").scenario
+    nominal = bench_env("none", env).scenario
     out: dict[str, Any] = {}
     for rel in ROBUST_RELS:
         scores: dict[str, Any] = {}
         for k in range(episodes):
             seed = eval_seed + k
             plant = scenarios.perturb(nominal, rel, seed=seed)
-            envs = {d: bench_env(d, plant) for d in DISTURBANCES}
+            envs = {d: bench_env(d, env, plant) for d in DISTURBANCES}
             for e, g, pols in policies:
                 scores.setdefault(e.key, {}).setdefault(g, []).append(_paired(envs, pols, e, seed))
                 bar.update(1)
@@ -471,7 +528,9 @@ def _fmt_csv(v: Any) -> Any:
 # --- plots ---------------------------------------------------------------------------------------
 
 
-def plot_learning_curves(ckpt_root: Path, seeds: int, rows: list[dict], path: Path) -> None:
+def plot_learning_curves(
+    ckpt_root: Path, seeds: int, rows: list[dict], path: Path, n_agents: int
+) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -479,7 +538,6 @@ def plot_learning_curves(ckpt_root: Path, seeds: int, rows: list[dict], path: Pa
 
     fig, axes = plt.subplots(1, len(RL_ALGOS), figsize=(11, 3.8), sharey=True)
     ref = [r for r in rows if r["policy"] == "reference_output_designed"]
-    n_agents = len(bench_env("none").possible_agents)
     for ax, algo in zip(axes, RL_ALGOS, strict=True):
         for s in range(seeds):
             f = ckpt_root / f"{algo}_s{s}" / "progress.csv"
@@ -508,7 +566,8 @@ def plot_learning_curves(ckpt_root: Path, seeds: int, rows: list[dict], path: Pa
     plt.close(fig)
 
 
-def plot_trajectories(entries: list[Entry], seed: int, path: Path) -> None:
+def plot_trajectories(entries: list[Entry], seed: int, path: Path, env: dict[str, Any]) -> None:
+    """One panel per policy: every agent's first output against the pattern, one episode."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -517,24 +576,33 @@ def plot_trajectories(entries: list[Entry], seed: int, path: Path) -> None:
     n = len(entries)
     cols = 4
     rows_ = math.ceil(n / cols)
-    fig, axes = plt.subplots(rows_, cols, figsize=(4 * cols, 2.9 * rows_), sharex=True)
+    fig, axes = plt.subplots(rows_, cols, figsize=(4 * cols, 2.9 * rows_ + 0.6), sharex=True)
     axes = np.atleast_1d(axes).ravel()
-    env = bench_env("none")
-    for ax, e in zip(axes, entries, strict=False):
+    e0 = bench_env("none", env)
+    names = e0.possible_agents
+    colors = plt.get_cmap("tab10" if len(names) <= 10 else "viridis")(
+        np.linspace(0, 1, len(names)) if len(names) > 10 else np.arange(len(names))
+    )
+    for k, (ax, e) in enumerate(zip(axes, entries, strict=False)):
         build = e.build[0][1] if e.kind == "rl" else e.build
-        r = posc_env.rollout(shielded(env) if e.shield else env, build(env), seed=seed)
-        for i in range(r.y.shape[1]):
-            ax.plot(r.t, r.y[:, i, 0], lw=0.9)
-        ax.plot(r.t, r.y0[:, 0], "k--", lw=1.8, label="y0")
+        r = posc_env.rollout(shielded(e0) if e.shield else e0, build(e0), seed=seed)
+        for i, name in enumerate(names):
+            ax.plot(r.t, r.y[:, i, 0], lw=0.9, color=colors[i], label=name.replace("agent_", "y_"))
+        ax.plot(r.t, r.y0[:, 0], "k--", lw=1.8, label="y0 (pattern)")
         ax.set_title(e.label + (" (seed 0)" if e.kind == "rl" else ""), fontsize=9)
         ax.grid(alpha=0.3)
+        if k % cols == 0:
+            ax.set_ylabel("y_i(t), first component")
+        if k >= n - cols:
+            ax.set_xlabel("t [s]")
+            ax.tick_params(labelbottom=True)
     for ax in axes[n:]:
         ax.axis("off")
-    axes[0].legend(fontsize=8)
-    for ax in axes[-cols:]:
-        ax.set_xlabel("t [s]")
+    handles, labels = axes[0].get_legend_handles_labels()
+    if len(names) <= 20:
+        fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 10), fontsize=9)
     fig.suptitle(f"y_i(t) against y0(t), d = 0, episode seed {seed}", fontsize=11)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.05, 1, 1))
     fig.savefig(path, dpi=100)
     plt.close(fig)
 
@@ -542,32 +610,55 @@ def plot_trajectories(entries: list[Entry], seed: int, path: Path) -> None:
 # --- main -----------------------------------------------------------------------------------------
 
 
+def checkpoint_root(args: Args, out: Path) -> Path:
+    """Where the RL checkpoints are read (and, with --retrain, written): see ``Args``."""
+    if args.checkpoints:
+        return Path(args.checkpoints)
+    return out / "checkpoints" if args.retrain else Path(SHIPPED)
+
+
+def _load() -> list[float] | None:
+    return [round(x, 2) for x in os.getloadavg()] if hasattr(os, "getloadavg") else None
+
+
 def run(args: Args) -> dict[str, Any]:
+    """The benchmark of ``args``; writes the files (module docstring) and returns the report."""
     import torch
     from tqdm.auto import tqdm
 
     torch.set_num_threads(1)
     t0 = time.perf_counter()
+    started = datetime.datetime.now().astimezone().isoformat(timespec="seconds")
+    load0 = _load()
+    env_cfg = env_config(args.scenario)
+    env = configs.resolve(env_cfg)
+    nominal = bench_env("none", env)
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     tmp = None
-    ckpt_root = Path(args.checkpoints)
+    ckpt_root = checkpoint_root(args, out)
     train_walls: dict[str, float] = {}
-    if args.quick:
+    if args.quick and not args.checkpoints:
         tmp = tempfile.TemporaryDirectory(prefix="posc_quick_")
         ckpt_root = Path(tmp.name)
     try:
-        if args.quick or args.retrain:
-            train_walls = train_all(ckpt_root, args.train_seeds, args.quick, args.progress_bar)
+        if (args.quick and not args.checkpoints) or args.retrain:
+            print(f"training {args.train_seeds} seeds of PPO and SAC into {ckpt_root}")
+            train_walls = train_all(
+                ckpt_root, args.train_seeds, args.quick, args.progress_bar, args.scenario
+            )
+        else:
+            print(f"RL checkpoints: {ckpt_root}/{{ppo,sac}}_s0 ... _s{args.train_seeds - 1}")
         t_eval = time.perf_counter()
-        entries, notes = all_entries(ckpt_root, args.train_seeds)
+        published = nominal.scenario.published is not None
+        entries, notes = all_entries(ckpt_root, args.train_seeds, env_cfg, published)
+        out.mkdir(parents=True, exist_ok=True)
         n_runs = sum(args.episodes * (len(e.build) if e.kind == "rl" else 1) for e in entries)
         n_runs *= 1 + len(ROBUST_RELS)
         with tqdm(total=n_runs, desc="episodes", disable=not args.progress_bar) as bar:
-            policies = _policies(entries)
-            scores = evaluate(entries, args.episodes, args.eval_seed, bar, policies)
+            policies = _policies(entries, env)
+            scores = evaluate(entries, args.episodes, args.eval_seed, bar, env, policies)
             t_robust = time.perf_counter()
-            robust = evaluate_robust(entries, args.episodes, args.eval_seed, bar, policies)
+            robust = evaluate_robust(entries, args.episodes, args.eval_seed, bar, env, policies)
             t_robust = time.perf_counter() - t_robust
         rows = aggregate(entries, scores, args.bootstrap, args.ci_seed)
         robust_rows = {
@@ -577,10 +668,13 @@ def run(args: Args) -> dict[str, Any]:
             ]
             for rel, sc in robust.items()
         }
-        gamma = bench_env("none").scenario.gamma
+        gamma = nominal.scenario.gamma
         if args.plots:
-            plot_learning_curves(ckpt_root, args.train_seeds, rows, out / "learning_curves.png")
-            plot_trajectories(entries, args.eval_seed, out / "trajectories.png")
+            n_agents = len(nominal.possible_agents)
+            plot_learning_curves(
+                ckpt_root, args.train_seeds, rows, out / "learning_curves.png", n_agents
+            )
+            plot_trajectories(entries, args.eval_seed, out / "trajectories.png", env)
         checkpoints = {}
         for algo in RL_ALGOS:
             for s in range(args.train_seeds):
@@ -592,13 +686,12 @@ def run(args: Args) -> dict[str, Any]:
     finally:
         if tmp is not None:
             tmp.cleanup()
-    wall = time.perf_counter() - t0
     tables = markdown_tables(rows, gamma)
     write_csv(rows + [r for rr in robust_rows.values() for r in rr], out / "benchmark.csv")
     md = [
         "# posc_env benchmark",
         "",
-        f"Env: `{json.dumps(common.BENCH_ENV)}`; {args.episodes} episodes per policy (seeds "
+        f"Env `{CONFIG}`: `{json.dumps(env_cfg)}`; {args.episodes} episodes per policy (seeds "
         f"{args.eval_seed} ... {args.eval_seed + args.episodes - 1}), each run with d = 0 and "
         f"d = |sin(0.01 t)|; RL rows pool {args.train_seeds} training seeds. "
         "Mean [95% bootstrap CI].",
@@ -641,17 +734,15 @@ def run(args: Args) -> dict[str, Any]:
         "",
         robustness_md(robust_rows, gamma),
     ]
-    t_ev = time.perf_counter() - t_eval
-    md += [
-        "",
-        f"Compare wall time: {wall:.0f} s (evaluation and plots {t_ev:.0f} s, of which the "
-        f"robustness section {t_robust:.0f} s).",
-    ]
     md += [f"Note: {n}" for n in notes]
     (out / "benchmark.md").write_text("\n".join(md) + "\n")
+    recorded = {k: v for k, v in asdict(args).items() if k not in MACHINE_ARGS}
+    if tmp is None:
+        recorded["checkpoints"] = str(ckpt_root)
     result = {
-        "args": asdict(args),
-        "env": common.BENCH_ENV,
+        "args": recorded,
+        "config": CONFIG,
+        "env": env_cfg,
         "gamma": gamma,
         "rows": rows,
         "robust_rows": robust_rows,
@@ -662,31 +753,52 @@ def run(args: Args) -> dict[str, Any]:
         },
         "checkpoints": checkpoints,
         "notes": notes,
-        "timing": {
-            "total_s": round(wall, 2),
-            "evaluation_s": round(time.perf_counter() - t_eval, 2),
-            "training_s": train_walls,
-        },
     }
     (out / "benchmark.json").write_text(json.dumps(result, indent=1) + "\n")
+    wall = time.perf_counter() - t0
+    timing = {
+        "command": " ".join([PROG, *sys.argv[1:]]) if __name__ == "__main__" else None,
+        "started": started,
+        "total_s": round(wall, 2),
+        "evaluation_s": round(time.perf_counter() - t_eval, 2),
+        "robustness_s": round(t_robust, 2),
+        "training_s": train_walls,
+        "loadavg_start": load0,
+        "loadavg_end": _load(),
+        "cpu_count": os.cpu_count(),
+        "blas_threads": os.environ.get("OPENBLAS_NUM_THREADS"),
+    }
+    (out / "timing.json").write_text(json.dumps(timing, indent=1) + "\n")
+    result["timing"] = timing
     print(tables)
-    print(f"wrote {out}/benchmark.md, .csv, .json in {wall:.1f} s")
+    print(
+        f"wrote {out}/benchmark.md, .csv, .json and timing.json in {wall:.0f} s "
+        f"(evaluation {timing['evaluation_s']:.0f} s, robustness {t_robust:.0f} s; "
+        f"load average {load0} at the start)"
+    )
     return result
 
 
+#: Arguments that say how the run was done, not what it computed (kept out of benchmark.json).
+MACHINE_ARGS = ("out", "progress_bar", "blas_threads", "checkpoints")
+
+
 def main(argv: list[str] | None = None) -> dict[str, Any]:
+    """``python -m baselines.compare``; returns the report (the JSON plus ``timing``)."""
     argv = sys.argv[1:] if argv is None else argv
-    args = common.parse_args(Args, argv, description=__doc__.split("\n")[0])
+    args = cli.parse_args(Args, argv, __doc__.split("\n")[0], prog=PROG)
     if args.quick:
-        argv_set = set(argv)
-        if "--episodes" not in argv_set:
+        if not cli.given(argv, "episodes"):
             args.episodes = 3
-        if "--bootstrap" not in argv_set:
+        if not cli.given(argv, "bootstrap"):
             args.bootstrap = 200
-        if "--out" not in argv_set:
-            args.out = str(Path(tempfile.gettempdir()) / "posc_quick_results")
+    if not args.out:
+        args.out = DEFAULT_OUT[args.quick]
     return run(args)
 
 
 if __name__ == "__main__":
-    main()
+    from posc_env.threads import limit_blas_threads
+
+    limit_blas_threads("baselines.compare", sys.argv[1:])
+    cli.main(main, PROG)

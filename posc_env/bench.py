@@ -1,10 +1,14 @@
-"""Throughput benchmarks: ``python -m posc_env.bench [--quick] [--out results/bench.json]``.
+"""Throughput benchmarks: ``python -m posc_env.bench [--quick] [--out FILE.json]``.
+
+Writes ``runs/bench/bench.json`` (``runs/bench/quick.json`` with ``--quick``), untracked; the
+README's table is ``results/bench.json``, which only ``--out results/bench.json`` rewrites.
 
 Measures, each as the median of several timed repeats (the spread is reported too):
 
 - ``parallel_env``: env steps/s of :func:`posc_env.parallel_env` on the paper scenario with
-  random actions and with zero actions, and, in the same run, of
-  ``mpe2.simple_spread_v3.parallel_env(N=8, max_cycles=3000)`` with random actions. Random
+  random actions and with zero actions, and, in the same run, of MPE2's
+  ``simple_spread_v4.parallel_env(N=8, max_cycles=3000)`` (``simple_spread_v3`` before mpe2
+  1.2) with random actions. Random
   action dicts are sampled *before* the timed loop (a pool of 256, cycled), for both envs, so
   the time measured is the env's, not the action sampler's. Episodes that end inside the loop
   are reset inside it (3000-step episodes for both).
@@ -109,27 +113,55 @@ def bench_parallel(budget: float, repeats: int) -> list[dict[str, Any]]:
         out.append(
             {"bench": "parallel_env", "config": f"paper N=8, {label}", "unit": "steps/s", **r}
         )
+    row = bench_mpe2(budget, repeats)
+    if row is not None:
+        out.append(row)
+    return out
+
+
+#: MPE2's simple_spread module names, newest first (mpe2 1.2 ships v4; earlier releases v3).
+MPE2_SPREAD = ("simple_spread_v4", "simple_spread_v3")
+
+
+def mpe2_simple_spread() -> tuple[Any, str] | tuple[None, str]:
+    """MPE2's ``simple_spread`` module and its name, or ``None`` and why it is missing."""
+    import importlib
+
     try:
-        from mpe2 import simple_spread_v3
-    except ImportError:  # pragma: no cover - mpe2 is a dev dependency
-        _log("mpe2 not installed: skipped")
-        return out
-    mpe = simple_spread_v3.parallel_env(N=8, max_cycles=3000)
+        import mpe2
+    except ImportError:
+        return None, "mpe2 not installed (pip install 'posc_env[bench]')"
+    for name in MPE2_SPREAD:
+        try:
+            return importlib.import_module(f"mpe2.{name}"), name
+        except ImportError:
+            continue
+    version = getattr(mpe2, "__version__", "?")
+    return None, f"mpe2 {version} has none of {', '.join(MPE2_SPREAD)}"
+
+
+def bench_mpe2(budget: float, repeats: int, max_cycles: int = 3000) -> dict[str, Any] | None:
+    """Steps/s of MPE2's ``simple_spread`` with N = 8 and random actions (pre-sampled pool);
+    ``None`` (and a message saying why) when mpe2 or its env is missing."""
+    module, name = mpe2_simple_spread()
+    if module is None:
+        _log(f"{name}: the MPE2 row is skipped")
+        return None
+    mpe = module.parallel_env(N=8, max_cycles=max_cycles)
     mpe.reset(seed=0)
     for a in mpe.possible_agents:
         mpe.action_space(a).seed(0)
     pool = [{a: mpe.action_space(a).sample() for a in mpe.possible_agents} for _ in range(POOL)]
-    _log("mpe2 simple_spread_v3 N=8, random actions")
+    _log(f"mpe2 {name} N=8, random actions")
     r = _repeat(lambda: _dict_env_rate(mpe, pool, budget), repeats)
-    out.append(
-        {
-            "bench": "parallel_env",
-            "config": "mpe2 simple_spread N=8, random actions",
-            "unit": "steps/s",
-            **r,
-        }
-    )
-    return out
+    mpe.close()
+    return {
+        "bench": "parallel_env",
+        "config": "mpe2 simple_spread N=8, random actions",
+        "unit": "steps/s",
+        "mpe2_env": name,
+        **r,
+    }
 
 
 # --- vector_env -----------------------------------------------------------------------------------
@@ -439,7 +471,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         prog="python -m posc_env.bench", description=__doc__.split("\n")[0]
     )
     parser.add_argument("--quick", action="store_true", help="a fast smoke run (tiny sizes)")
-    parser.add_argument("--out", default="results/bench.json", help="JSON file to write")
+    parser.add_argument(
+        "--out",
+        default=None,
+        help="JSON file to write (default: runs/bench/bench.json, or runs/bench/quick.json with "
+        "--quick; the README's table is results/bench.json)",
+    )
     parser.add_argument("--repeats", type=int, default=None, help="timed repeats (default 5)")
     parser.add_argument("--no-ppo", action="store_true", help="skip the PPO comparison")
     parser.add_argument(
@@ -489,28 +526,15 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "results": rows,
     }
     print(table(rows))
-    out = Path(args.out)
+    out = Path(args.out or f"runs/bench/{'quick' if quick else 'bench'}.json")
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(report, indent=2) + "\n")
     _log(f"wrote {out} ({report['seconds']:.0f} s)")
     return report
 
 
-def _single_threaded_blas(argv: list[str]) -> None:
-    """Re-run under one BLAS thread unless ``--blas-threads`` says otherwise.
-
-    vector_env's products are small; on a small or shared machine BLAS threads cost more than
-    they give (up to 9x slower at N = 100 here). The variable must be set before numpy loads.
-    """
-    n = "1"
-    if "--blas-threads" in argv:
-        n = argv[argv.index("--blas-threads") + 1]
-    if n == "default" or os.environ.get("OPENBLAS_NUM_THREADS") == n:
-        return
-    env = dict(os.environ, OPENBLAS_NUM_THREADS=n, OMP_NUM_THREADS=n, MKL_NUM_THREADS=n)
-    os.execve(sys.executable, [sys.executable, "-m", "posc_env.bench", *argv], env)
-
-
 if __name__ == "__main__":
-    _single_threaded_blas(sys.argv[1:])
+    from posc_env.threads import limit_blas_threads
+
+    limit_blas_threads("posc_env.bench", sys.argv[1:])
     main()

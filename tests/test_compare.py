@@ -1,4 +1,9 @@
-"""baselines.compare --quick: the whole pipeline on a tiny budget, and its determinism."""
+"""baselines.compare --quick: the whole pipeline on a tiny budget, and its determinism.
+
+The tiny checkpoints are trained once per module (in-process, through train.ppo / train.sac)
+and shared by the runs; ``compare.train_all``, which runs the train scripts as a user does, has
+its own test.
+"""
 
 from __future__ import annotations
 
@@ -11,22 +16,36 @@ pytest.importorskip("stable_baselines3")
 
 from baselines import compare
 from posc_env.errors import ValidationError
+from train import ppo, sac
 
 
 @pytest.fixture(scope="module")
-def quick_runs(tmp_path_factory):
+def tiny_checkpoints(tmp_path_factory):
+    root = tmp_path_factory.mktemp("checkpoints")
+    for algo, module in (("ppo", ppo), ("sac", sac)):
+        for s in range(3):
+            module.main(
+                ["--seed", str(s), "--save-dir", str(root / f"{algo}_s{s}"),
+                 "--progress-bar", "false", "--tensorboard", "false", *compare.QUICK_TRAIN[algo]]
+            )  # fmt: skip
+    return root
+
+
+@pytest.fixture(scope="module")
+def quick_runs(tmp_path_factory, tiny_checkpoints):
     a = tmp_path_factory.mktemp("a")
     b = tmp_path_factory.mktemp("b")
     base = ["--quick", "--progress-bar", "false", "--episodes", "2"]
+    base += ["--checkpoints", str(tiny_checkpoints)]
     ra = compare.main([*base, "--out", str(a)])
     rb = compare.main([*base, "--out", str(b), "--plots", "false"])
     return a, b, ra, rb
 
 
 def test_quick_writes_everything(quick_runs):
-    a, _, ra, _ = quick_runs
-    for name in ("benchmark.md", "benchmark.csv", "benchmark.json", "learning_curves.png",
-                 "trajectories.png"):  # fmt: skip
+    a, _, _, _ = quick_runs
+    for name in ("benchmark.md", "benchmark.csv", "benchmark.json", "timing.json",
+                 "learning_curves.png", "trajectories.png"):  # fmt: skip
         assert (a / name).is_file(), name
     saved = json.loads((a / "benchmark.json").read_text())
     keys = {r["policy"] for r in saved["rows"]}
@@ -36,14 +55,48 @@ def test_quick_writes_everything(quick_runs):
     assert all(r["ise_lo"] <= r["ise"] <= r["ise_hi"] for r in saved["rows"])
     md = (a / "benchmark.md").read_text()
     assert "d = |sin(0.01 t)|" in md and "L2 gain" in md
-    assert ra["timing"]["total_s"] < 120
+    # Machine-dependent figures live in timing.json only, so benchmark.md/.json are reproducible.
+    assert "wall time:" not in md.lower() and "timing" not in saved
+    timing = json.loads((a / "timing.json").read_text())
+    assert {"total_s", "evaluation_s", "started", "loadavg_start"} <= set(timing)
 
 
 def test_quick_is_deterministic(quick_runs):
     a, b, ra, rb = quick_runs
     assert (a / "benchmark.csv").read_text() == (b / "benchmark.csv").read_text()
+    assert (a / "benchmark.md").read_text() == (b / "benchmark.md").read_text()
     assert ra["rows"] == rb["rows"]
     assert ra["episodes"] == rb["episodes"]
+
+
+def test_default_output_is_untracked(tmp_path, monkeypatch, tiny_checkpoints):
+    """Without --out nothing lands in results/: runs/compare-quick (runs/compare without
+    --quick), relative to the working directory."""
+    monkeypatch.chdir(tmp_path)
+    compare.main(["--quick", "--progress-bar", "false", "--episodes", "1", "--plots", "false",
+                  "--bootstrap", "10", "--checkpoints", str(tiny_checkpoints)])  # fmt: skip
+    assert (tmp_path / "runs" / "compare-quick" / "benchmark.md").is_file()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["runs"]
+    assert compare.DEFAULT_OUT == {False: "runs/compare", True: "runs/compare-quick"}
+
+
+def test_train_all_runs_the_train_scripts(tmp_path):
+    walls = compare.train_all(tmp_path, 1, quick=True, progress=False)
+    assert set(walls) == {"ppo_s0", "sac_s0"}
+    for name in walls:
+        cfg = json.loads((tmp_path / name / "config.json").read_text())
+        assert cfg["command"].startswith(f"python -m train.{name[:3]} --seed 0")
+        assert cfg["env"] == compare.env_config()
+
+
+def test_benchmark_does_not_import_the_train_scripts():
+    import ast
+    import inspect
+
+    tree = ast.parse(inspect.getsource(compare))
+    imported = {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+    imported |= {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module}
+    assert not {m for m in imported if m == "train" or m.startswith("train.")}
 
 
 def test_reference_rows_keep_their_guarantees(quick_runs):
@@ -73,7 +126,7 @@ def test_bootstrap_ci_is_seeded_and_brackets_mean():
 
 
 def test_missing_checkpoints_say_how_to_make_them(tmp_path):
-    with pytest.raises(ValidationError, match=r"python -m train.ppo --seed 0"):
+    with pytest.raises(ValidationError, match=r"python -m train.ppo --seed 0 --save-dir"):
         compare.main(["--checkpoints", str(tmp_path), "--out", str(tmp_path / "o"),
                       "--progress-bar", "false"])  # fmt: skip
 

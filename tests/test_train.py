@@ -10,7 +10,7 @@ import pytest
 pytest.importorskip("stable_baselines3")
 
 import posc_env
-from posc_env import metrics
+from posc_env import cli, configs, metrics
 from posc_env.errors import ValidationError
 from posc_env.sb3 import IndependentPolicy, SharedPolicy, load_checkpoint
 from train import common, ppo, sac
@@ -120,3 +120,58 @@ def test_vector_env_auto_picks_the_batched_adapter_from_8_copies():
     assert adapter(n_envs=2, vector_env="true") is VectorSharedVecEnv
     with pytest.raises(ValidationError, match=r"vector_env must be 'auto', 'true' or 'false'"):
         adapter(n_envs=2, vector_env="sometimes")
+
+
+def test_default_save_dir_is_the_run_folder_not_the_shipped_checkpoint(
+    tmp_path, monkeypatch, capsys
+):
+    monkeypatch.chdir(tmp_path)
+    cfg = ppo.main(["--progress-bar", "false", "--max-cycles", "4", *TINY["ppo"]])
+    folder = tmp_path / "runs" / cfg["run_name"]
+    assert (folder / "model.zip").is_file() and (folder / "config.json").is_file()
+    assert not (tmp_path / "checkpoints").exists()
+    out = capsys.readouterr().out
+    assert f"python -m baselines.compare loads {common.SHIPPED / 'ppo_s0'} (not replaced" in out
+
+
+def test_cli_error_is_one_line_and_writes_nothing(tmp_path, capsys):
+    save = tmp_path / "ckpt"
+    argv = ["--dt", "-1", "--save-dir", str(save), "--runs-dir", str(tmp_path / "runs")]
+    with pytest.raises(SystemExit) as exc:
+        cli.main(ppo.main, ppo.PROG, argv)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("python -m train.ppo: error: dt must be")
+    assert not save.exists() and not (tmp_path / "runs").exists()
+
+
+def test_help_reads_python_m_and_tells_the_true_defaults(capsys):
+    with pytest.raises(SystemExit):
+        common.parse_args(sac.Args, ["--help"], prog=sac.PROG)
+    text = " ".join(capsys.readouterr().out.split())
+    assert text.startswith("usage: python -m train.sac")
+    assert "(default: )" not in text and "default: <runs_dir>/<run name>" in text
+    assert "(default: 250000)" in text
+
+
+def test_budget_below_one_rollout_says_what_it_trains(tmp_path, capsys):
+    cfg, _ = train("ppo", tmp_path, "--total-timesteps", "10")
+    rollout = 4 * 8 * 2  # n_steps x agents x copies
+    assert cfg["total_timesteps"] == rollout == common.planned_timesteps(10, rollout)
+    assert f"--total-timesteps 10 trains {rollout} agent-steps" in capsys.readouterr().out
+
+
+def test_scenario_file(tmp_path):
+    """--scenario my.yaml trains on a scenario file; the checkpoint records the path."""
+    from posc_env import io, scenarios
+
+    path = io.save(scenarios.random(3, seed=1), tmp_path / "my.yaml")
+    cfg, folder = train("ppo", tmp_path, "--scenario", str(path))
+    assert cfg["env"]["scenario"] == str(path)
+    env = posc_env.parallel_env(**configs.resolve(cfg["env"]))
+    assert len(env.possible_agents) == 3
+    r = posc_env.rollout(env, load_checkpoint(folder, env), seed=0)
+    assert r.u.shape[0] == 4 and np.isfinite(r.u).all()
+    with pytest.raises(ValidationError, match=r"scenario file .*nothing.yaml.* not found"):
+        ppo.main(["--scenario", str(tmp_path / "nothing.yaml"), "--save-dir", str(tmp_path / "x")])
+    assert not (tmp_path / "x").exists()

@@ -1,27 +1,19 @@
-"""What train.ppo and train.sac share: the benchmark env, argument parsing, seeding, saving.
+"""What train.ppo and train.sac share: the env factory, seeding, saving, provenance.
 
-The RL-friendly benchmark config (:data:`BENCH_ENV`) is the paper's scenario sampled every
-``dt = 0.4`` s for ``max_cycles = 250`` steps (100 s): long enough for the reference controller
-to settle (its error decays within ~20 s), coarse enough that an episode has few steps for
-``gamma = 0.95``. Why 0.4 and not 0.5: the certificates are for the continuous-time loop; held
-over a sample, the designed gains (``K1 = -2.10`` on agents 5, 6, 8) give ``1 + dt K1 < 0`` at
-dt = 0.5 and the output-feedback loop then drives ``x_8`` to -0.45 in 5 of 20 episodes; at
-dt = 0.4 (``1 + dt K1 = 0.16``) and below no reference variant leaves the positive orthant.
-``baselines.compare`` evaluates every policy on exactly this config.
+Both train on the benchmark config ``posc_env.configs.get("bench-v0")`` by default (see
+:mod:`posc_env.configs`), on the paper's scenario or any scenario file (``--scenario my.yaml``).
+A run saves to ``runs/<run name>/`` unless ``--save-dir`` names a folder; the benchmark
+(``python -m baselines.compare``) loads ``checkpoints/<algo>_s<seed>``, which only
+``--save-dir checkpoints/<algo>_s<seed>`` replaces.
 """
 
 from __future__ import annotations
 
-import argparse
-import ast
 import dataclasses
-import inspect
-import itertools
 import json
-import os
+import math
 import random
 import subprocess
-import textwrap
 import time
 from pathlib import Path
 from typing import Any
@@ -29,17 +21,12 @@ from typing import Any
 import numpy as np
 
 import posc_env
+from posc_env import configs
+from posc_env.cli import field_docs, parse_args  # noqa: F401 (the scripts' command line)
 from posc_env.errors import ValidationError
 
-#: The env every benchmark policy is trained and evaluated on (disturbance chosen per run).
-BENCH_ENV: dict[str, Any] = {
-    "scenario": "paper",
-    "dt": 0.4,
-    "max_cycles": 250,
-    "observation": "state",
-    "reference": "generator",
-    "positivity": "monitor",
-}
+#: The benchmark env the scripts train on by default (``posc_env.configs`` ``"bench-v0"``).
+BENCH_ENV: dict[str, Any] = configs.get("bench-v0")
 
 #: Input magnitude that the policy's action 1.0 stands for. The reference controller's largest
 #: input on the benchmark config is 16.4 (output feedback; 14.1 with state feedback); 20 covers
@@ -48,65 +35,6 @@ BENCH_ENV: dict[str, Any] = {
 ACTION_SCALE = 20.0
 
 REPO = Path(__file__).resolve().parent.parent
-
-
-# --- command line -------------------------------------------------------------------------------
-
-
-def field_docs(cls: type) -> dict[str, str]:
-    """Attribute docstrings of a dataclass (the string literal after each field, as tyro reads)."""
-    tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
-    body = tree.body[0].body  # type: ignore[attr-defined]
-    docs: dict[str, str] = {}
-    for node, nxt in itertools.pairwise(body):
-        if (
-            isinstance(node, ast.AnnAssign)
-            and isinstance(node.target, ast.Name)
-            and isinstance(nxt, ast.Expr)
-            and isinstance(nxt.value, ast.Constant)
-            and isinstance(nxt.value.value, str)
-        ):
-            docs[node.target.id] = " ".join(nxt.value.value.split())
-    return docs
-
-
-def _bool(text: str) -> bool:
-    low = text.lower()
-    if low in ("1", "true", "yes", "on"):
-        return True
-    if low in ("0", "false", "no", "off"):
-        return False
-    raise argparse.ArgumentTypeError(f"expected a boolean (true/false); found {text!r}")
-
-
-def parse_args(cls: type, argv: list[str] | None = None, description: str | None = None) -> Any:
-    """Parse ``--field-name value`` options into the dataclass ``cls`` (a tyro stand-in).
-
-    Booleans take ``--flag`` (true), ``--flag true`` or ``--flag false``.
-    """
-    parser = argparse.ArgumentParser(
-        description=description, formatter_class=argparse.ArgumentDefaultsHelpFormatter
-    )
-    docs = field_docs(cls)
-    for f in dataclasses.fields(cls):
-        kind = f.type if isinstance(f.type, type) else eval(f.type)  # our own annotations
-        if kind is bool:
-            conv: Any = _bool
-        elif kind in (int, float, str):
-            conv = kind
-        else:
-            conv = str
-        extra: dict[str, Any] = {"nargs": "?", "const": True} if kind is bool else {}
-        parser.add_argument(
-            "--" + f.name.replace("_", "-"),
-            dest=f.name,
-            type=conv,
-            default=f.default,
-            metavar=kind.__name__.upper() if isinstance(kind, type) else "VALUE",
-            help=docs.get(f.name, ""),
-            **extra,
-        )
-    return cls(**vars(parser.parse_args(argv)))
 
 
 # --- env, seeding, provenance ---------------------------------------------------------------------
@@ -147,12 +75,27 @@ def use_vector_env(args: Any) -> bool:
     return value == "true" or (value == "auto" and args.n_envs >= VECTOR_FROM)
 
 
-def make_vec_env(args: Any) -> Any:
-    """The parameter-sharing VecEnv of ``args.n_envs`` env copies (8 slots each), normalised."""
+def resolved_env(args: Any) -> dict[str, Any]:
+    """:func:`env_kwargs` with the scenario file read, checked by building one env.
+
+    Every invalid value (``--dt -1``, an unknown ``--observation``, a broken scenario file)
+    fails here, before anything is written.
+    """
+    kwargs = configs.resolve(env_kwargs(args))
+    posc_env.parallel_env(**kwargs)
+    return kwargs
+
+
+def make_vec_env(args: Any, kwargs: dict[str, Any] | None = None) -> Any:
+    """The parameter-sharing VecEnv of ``args.n_envs`` env copies (one slot per agent), normalised.
+
+    ``kwargs``: the env keyword arguments (default :func:`resolved_env`).
+    """
     from stable_baselines3.common.vec_env import VecNormalize
 
     from posc_env.sb3 import SharedPolicyVecEnv
 
+    kwargs = resolved_env(args) if kwargs is None else kwargs
     dists = disturbances(args.disturbance, args.n_envs)
     scale = {"action_scale": args.action_scale, "reward_scale": args.reward_scale}
     if use_vector_env(args):
@@ -160,11 +103,11 @@ def make_vec_env(args: Any) -> Any:
 
         counts = {d: dists.count(d) for d in dict.fromkeys(dists)}
         venv = sb3_vec_env(
-            [posc_env.vector_env(n, disturbance=d, **env_kwargs(args)) for d, n in counts.items()],
+            [posc_env.vector_env(n, disturbance=d, **kwargs) for d, n in counts.items()],
             **scale,
         )
     else:
-        envs = [posc_env.parallel_env(disturbance=d, **env_kwargs(args)) for d in dists]
+        envs = [posc_env.parallel_env(disturbance=d, **kwargs) for d in dists]
         venv = SharedPolicyVecEnv(envs, **scale)
     venv.seed(args.seed)
     if args.normalize:
@@ -200,21 +143,21 @@ def git_commit() -> dict[str, Any]:
 
 
 def run_name(args: Any, algo: str) -> str:
-    """CleanRL's run name: scenario, algorithm, seed, time."""
-    return f"{args.scenario}__{algo}__{args.exp_name}__{args.seed}__{int(time.time())}"
+    """CleanRL's run name: scenario, algorithm, experiment, seed, time."""
+    scenario = Path(str(args.scenario)).stem
+    return f"{scenario}__{algo}__{args.exp_name}__{args.seed}__{int(time.time())}"
 
 
-def make_logger(args: Any, algo: str, save_dir: Path) -> tuple[Any, str]:
-    """SB3 logger writing TensorBoard to runs/<run> and progress.csv next to the checkpoint."""
+def make_logger(args: Any, save_dir: Path, tb_dir: Path) -> Any:
+    """SB3 logger writing progress.csv next to the checkpoint and TensorBoard to ``tb_dir``."""
     from stable_baselines3.common.logger import Logger, make_output_format
 
-    name = run_name(args, algo)
-    tb = Path(args.runs_dir) / name
+    save_dir.mkdir(parents=True, exist_ok=True)
     formats = [make_output_format("csv", str(save_dir))]
     if args.tensorboard:
-        tb.mkdir(parents=True, exist_ok=True)
-        formats.append(make_output_format("tensorboard", str(tb)))
-    return Logger(folder=str(save_dir), output_formats=formats), name
+        tb_dir.mkdir(parents=True, exist_ok=True)
+        formats.append(make_output_format("tensorboard", str(tb_dir)))
+    return Logger(folder=str(save_dir), output_formats=formats)
 
 
 def save_run(
@@ -227,18 +170,25 @@ def save_run(
     run: str,
     argv: list[str] | None,
 ) -> dict[str, Any]:
-    """Write model.zip, vecnormalize.pkl (if any) and config.json into ``save_dir``."""
+    """Write model.zip, normalizer.json (if any) and config.json into ``save_dir``.
+
+    config.json records the SHA-256 of every part (``files``) and the padded layout trained on
+    (``layout``), which :func:`posc_env.sb3.load_checkpoint` checks; the normalizer is JSON, not
+    a pickle (see ``load_checkpoint``'s trust boundary).
+    """
     from stable_baselines3.common.vec_env import VecNormalize
 
-    save_dir.mkdir(parents=True, exist_ok=True)
-    model.save(save_dir / "model.zip")
-    if isinstance(venv, VecNormalize):
-        venv.save(str(save_dir / "vecnormalize.pkl"))
+    from posc_env.sb3 import ObsNormalizer, layout_record, save_checkpoint_part
+
+    norm = ObsNormalizer.from_vecnormalize(venv) if isinstance(venv, VecNormalize) else None
+    files = save_checkpoint_part(save_dir, model, norm)
     config = {
         "algo": algo,
         "mode": "shared",
         "run_name": run,
         **provenance(args, algo, argv, int(model.num_timesteps), wall_time),
+        "files": files,
+        "layout": layout_record(posc_env.parallel_env(**env_kwargs(args))),
     }
     (save_dir / "config.json").write_text(json.dumps(config, indent=2) + "\n")
     return config
@@ -271,14 +221,30 @@ def provenance(args: Any, algo: str, argv: Any, total: int, wall: float) -> dict
     }
 
 
-def default_save_dir(args: Any, algo: str) -> Path:
-    return Path(args.save_dir) if args.save_dir else Path("checkpoints") / f"{algo}_s{args.seed}"
+def save_dir_of(args: Any, run: str) -> Path:
+    """``--save-dir`` if given, else ``<runs_dir>/<run name>`` (never the shipped checkpoints)."""
+    return Path(args.save_dir) if args.save_dir else Path(args.runs_dir) / run
 
 
-def quiet_env() -> None:
-    """Keep torch/BLAS from spawning threads on the shared CPU."""
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-    os.environ.setdefault("MKL_NUM_THREADS", "1")
+#: Where the benchmark (``python -m baselines.compare``) loads its RL checkpoints from.
+SHIPPED = Path("checkpoints")
+
+
+def where_note(algo: str, seed: int, save_dir: Path) -> str:
+    """What the run's folder means for the benchmark, to print after training."""
+    shipped = SHIPPED / f"{algo}_s{seed}"
+    if save_dir.resolve() == shipped.resolve():
+        return f"replaced the shipped checkpoint {shipped}, which python -m baselines.compare loads"
+    return (
+        f"python -m baselines.compare loads {shipped} (not replaced; to replace it: "
+        f"--save-dir {shipped})"
+    )
+
+
+def planned_timesteps(requested: int, chunk: int) -> int:
+    """The agent-steps SB3 trains for ``requested``: whole chunks (a PPO rollout of ``n_steps``
+    per slot, one vector step of all slots for SAC), at least one."""
+    return max(1, math.ceil(requested / chunk)) * chunk
 
 
 MODES = ("shared", "independent")
@@ -291,7 +257,14 @@ def check_mode(mode: str) -> str:
 
 
 def train_independent(
-    args: Any, algo: str, make_model: Any, save_dir: Path, argv: list[str] | None, rounds: int = 4
+    args: Any,
+    algo: str,
+    make_model: Any,
+    save_dir: Path,
+    argv: list[str] | None,
+    run: str,
+    kwargs: dict[str, Any],
+    rounds: int = 4,
 ) -> dict[str, Any]:
     """Independent learners: one model per agent on its :class:`~posc_env.sb3.AgentView`.
 
@@ -306,16 +279,14 @@ def train_independent(
 
     from posc_env.sb3 import AgentView, ObsNormalizer, SingleAgentPolicy
 
-    agents = posc_env.parallel_env(**env_kwargs(args)).possible_agents
+    agents = posc_env.parallel_env(**kwargs).possible_agents
     dists = disturbances(args.disturbance, args.n_envs)
     views: dict[str, list[Any]] = {}
     venvs: dict[str, Any] = {}
     models: dict[str, Any] = {}
     for i, a in enumerate(agents):
         views[a] = [
-            AgentView(
-                posc_env.parallel_env(disturbance=d, **env_kwargs(args)), a, args.action_scale
-            )
+            AgentView(posc_env.parallel_env(disturbance=d, **kwargs), a, args.action_scale)
             for d in dists
         ]
         venv = DummyVecEnv([(lambda v=v: Monitor(v)) for v in views[a]])
@@ -324,8 +295,7 @@ def train_independent(
             venv = VecNormalize(venv, norm_reward=args.norm_reward, clip_obs=10.0, gamma=args.gamma)
         venvs[a] = venv
         sub = save_dir / a
-        sub.mkdir(parents=True, exist_ok=True)
-        logger, _ = make_logger(args, f"{algo}-{a}", sub)
+        logger = make_logger(args, sub, Path(args.runs_dir) / run / "tensorboard" / a)
         models[a] = make_model(args, venv, logger)
     chunk = max(1, args.total_timesteps // (rounds * len(agents)))
     t0 = time.perf_counter()
@@ -346,21 +316,81 @@ def train_independent(
                 models[a].learn(chunk, reset_num_timesteps=False, progress_bar=False)
                 bar.update(chunk)
     wall = time.perf_counter() - t0
+    from posc_env.sb3 import layout_record, save_checkpoint_part
+
     total = 0
+    files: dict[str, Any] = {}
     for a in agents:
-        sub = save_dir / a
-        models[a].save(sub / "model.zip")
-        if args.normalize:
-            venvs[a].save(str(sub / "vecnormalize.pkl"))
+        norm = ObsNormalizer.from_vecnormalize(venvs[a]) if args.normalize else None
+        files.update(save_checkpoint_part(save_dir / a, models[a], norm, prefix=f"{a}/"))
         total += int(models[a].num_timesteps)
+    env = posc_env.parallel_env(**env_kwargs(args))
     config = {
         "algo": algo,
         "mode": "independent",
         "agents": list(agents),
         "rounds": rounds,
-        "run_name": run_name(args, algo),
+        "run_name": run,
         **provenance(args, algo, argv, total, wall),
+        "files": files,
+        "layout": {a: layout_record(env, a) for a in agents},
     }
     (save_dir / "config.json").write_text(json.dumps(config, indent=2) + "\n")
     print(f"{algo} independent seed {args.seed}: {total} steps in {wall:.1f} s -> {save_dir}")
+    print(where_note(algo, args.seed, save_dir))
+    return config
+
+
+def train(
+    args: Any,
+    algo: str,
+    make_model: Any,
+    learn: Any,
+    chunk_steps: int,
+    argv: list[str] | None,
+) -> dict[str, Any]:
+    """Check the arguments, build the envs, train, save; returns the checkpoint's config.
+
+    Parameters
+    ----------
+    args : the script's ``Args``
+    algo : str
+        ``"ppo"`` or ``"sac"``.
+    make_model : callable
+        ``(args, venv, logger) -> model``.
+    learn : callable
+        ``(model, venv) -> None``: the script's call of ``model.learn``.
+    chunk_steps : int
+        Vector steps SB3 collects between checks of the budget (PPO: ``n_steps``; SAC: 1);
+        times the slots, the granularity of ``--total-timesteps``.
+    argv : list of str
+        The command line, for the provenance.
+    """
+    check_mode(args.mode)
+    kwargs = resolved_env(args)
+    seed_everything(args.seed, args.threads)
+    run = run_name(args, algo)
+    save_dir = save_dir_of(args, run)
+    if args.mode == "independent":
+        return train_independent(args, algo, make_model, save_dir, argv, run, kwargs)
+    venv = make_vec_env(args, kwargs)
+    chunk = chunk_steps * venv.num_envs
+    planned = planned_timesteps(args.total_timesteps, chunk)
+    if planned != args.total_timesteps:
+        what = f"a rollout of {chunk_steps} steps x" if chunk_steps > 1 else "a step of"
+        print(
+            f"note: {algo} trains in whole chunks ({what} {venv.num_envs} slots = {chunk} "
+            f"agent-steps): --total-timesteps {args.total_timesteps} trains {planned} agent-steps"
+        )
+    logger = make_logger(args, save_dir, Path(args.runs_dir) / run)
+    model = make_model(args, venv, logger)
+    t0 = time.perf_counter()
+    learn(model, venv)
+    wall = time.perf_counter() - t0
+    config = save_run(model, venv, args, algo, save_dir, wall, run, argv)
+    print(
+        f"{algo} seed {args.seed}: {config['total_timesteps']} agent-steps in {wall:.1f} s "
+        f"({config['fps']:.0f} steps/s) -> {save_dir}"
+    )
+    print(where_note(algo, args.seed, save_dir))
     return config

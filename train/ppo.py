@@ -1,23 +1,28 @@
 """PPO with parameter sharing on posc_env (CleanRL-style script around stable-baselines3's PPO).
 
-    python -m train.ppo --seed 0                      # the shipped checkpoint checkpoints/ppo_s0
-    python -m train.ppo --seed 1 --total-timesteps 20000 --save-dir /tmp/ppo
-    python -m train.ppo --mode independent            # one learner per agent (see train.common)
+    python -m train.ppo --seed 0                        # saves to runs/<run name>/
+    python -m train.ppo --seed 0 --save-dir checkpoints/ppo_s0  # replace a shipped checkpoint
+    python -m train.ppo --scenario my.yaml              # your own scenario file
+    python -m train.ppo --mode independent              # one learner per agent (train.common)
 
 Every agent of every env copy is one slot of :class:`posc_env.sb3.SharedPolicyVecEnv`; one
 network (with a one-hot agent id in its input) acts for all of them. Writes TensorBoard logs to
 ``runs/<run_name>``, and ``model.zip``, ``vecnormalize.pkl``, ``progress.csv`` and
-``config.json`` (all arguments, the env, the git commit, wall time) to ``--save-dir``.
+``config.json`` (all arguments, the env, the git commit, wall time) to ``--save-dir`` (default:
+the run's own folder, ``runs/<run_name>``). The benchmark loads ``checkpoints/ppo_s<seed>``;
+only an explicit ``--save-dir checkpoints/ppo_s<seed>`` replaces it.
 """
 
 from __future__ import annotations
 
 import sys
-import time
 from dataclasses import dataclass
-from pathlib import Path
 
+from posc_env import cli
+from posc_env.threads import limit_blas_threads
 from train import common
+
+PROG = "python -m train.ppo"
 
 
 @dataclass
@@ -27,7 +32,7 @@ class Args:
     seed: int = 0
     """seed of torch, numpy, python and the envs (copy c gets seed + c)"""
     scenario: str = "paper"
-    """scenario name (posc_env.parallel_env(scenario=...))"""
+    """'paper' or the path of a YAML/JSON scenario file (posc_env.io.load)"""
     dt: float = common.BENCH_ENV["dt"]
     """sampling period of the env in seconds (0.4 s: the RL-friendly benchmark config)"""
     max_cycles: int = common.BENCH_ENV["max_cycles"]
@@ -84,12 +89,17 @@ class Args:
     """units per hidden layer (two layers, separate policy and value networks)"""
     threads: int = 1
     """torch CPU threads"""
+    blas_threads: str = "1"
+    """BLAS threads of numpy/scipy ('default': the libraries' choice; set by re-running the
+    command with OPENBLAS_NUM_THREADS, OMP_NUM_THREADS and MKL_NUM_THREADS)"""
     tensorboard: bool = True
     """write TensorBoard logs under runs_dir"""
     runs_dir: str = "runs"
-    """where TensorBoard logs go"""
+    """where runs go: TensorBoard logs in <runs_dir>/<run name>, and the checkpoint too unless
+    --save-dir names a folder"""
     save_dir: str = ""
-    """where the checkpoint goes (default checkpoints/ppo_s<seed>)"""
+    """where the checkpoint goes (default: <runs_dir>/<run name>, untracked; the benchmark loads
+    checkpoints/ppo_s<seed>, which --save-dir checkpoints/ppo_s<seed> replaces)"""
     progress_bar: bool = True
     """show SB3's progress bar (tqdm + rich)"""
 
@@ -125,26 +135,14 @@ def make_model(args: Args, venv, logger=None):
 
 def main(argv: list[str] | None = None) -> dict:
     argv = sys.argv[1:] if argv is None else argv
-    args = common.parse_args(Args, argv, description=__doc__.split("\n")[0])
-    common.check_mode(args.mode)
-    common.seed_everything(args.seed, args.threads)
-    save_dir = common.default_save_dir(args, "ppo")
-    save_dir.mkdir(parents=True, exist_ok=True)
-    if args.mode == "independent":
-        return common.train_independent(args, "ppo", make_model, save_dir, argv)
-    venv = common.make_vec_env(args)
-    logger, run = common.make_logger(args, "ppo", save_dir)
-    model = make_model(args, venv, logger)
-    t0 = time.perf_counter()
-    model.learn(total_timesteps=args.total_timesteps, progress_bar=args.progress_bar)
-    wall = time.perf_counter() - t0
-    config = common.save_run(model, venv, args, "ppo", save_dir, wall, run, argv)
-    print(
-        f"ppo seed {args.seed}: {config['total_timesteps']} steps in {wall:.1f} s "
-        f"({config['fps']:.0f} steps/s) -> {Path(save_dir)}"
-    )
-    return config
+    args = common.parse_args(Args, argv, __doc__.split("\n")[0], prog=PROG)
+
+    def learn(model, venv):
+        model.learn(total_timesteps=args.total_timesteps, progress_bar=args.progress_bar)
+
+    return common.train(args, "ppo", make_model, learn, args.n_steps, argv)
 
 
 if __name__ == "__main__":
-    main()
+    limit_blas_threads("train.ppo", sys.argv[1:])
+    cli.main(main, PROG)

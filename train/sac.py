@@ -1,25 +1,30 @@
 """SAC with parameter sharing on posc_env (CleanRL-style script around stable-baselines3's SAC).
 
-    python -m train.sac --seed 0                      # the shipped checkpoint checkpoints/sac_s0
-    python -m train.sac --seed 1 --total-timesteps 20000 --save-dir /tmp/sac
-    python -m train.sac --mode independent            # one learner per agent (see train.common)
+    python -m train.sac --seed 0                        # saves to runs/<run name>/
+    python -m train.sac --seed 0 --save-dir checkpoints/sac_s0  # replace a shipped checkpoint
+    python -m train.sac --scenario my.yaml              # your own scenario file
+    python -m train.sac --mode independent              # one learner per agent (train.common)
 
 Every agent of every env copy is one slot of :class:`posc_env.sb3.SharedPolicyVecEnv`; one
 actor and one pair of critics (with a one-hot agent id in their input) serve all agents, and
 every agent's transition goes into the one replay buffer. Time-limit ends are stored as
 truncations (``handle_timeout_termination``), so the critic bootstraps through them. Writes
 TensorBoard logs to ``runs/<run_name>``, and ``model.zip``, ``vecnormalize.pkl``,
-``progress.csv`` and ``config.json`` to ``--save-dir``.
+``progress.csv`` and ``config.json`` to ``--save-dir`` (default: the run's own folder,
+``runs/<run_name>``). The benchmark loads ``checkpoints/sac_s<seed>``; only an explicit
+``--save-dir checkpoints/sac_s<seed>`` replaces it.
 """
 
 from __future__ import annotations
 
 import sys
-import time
 from dataclasses import dataclass
-from pathlib import Path
 
+from posc_env import cli
+from posc_env.threads import limit_blas_threads
 from train import common
+
+PROG = "python -m train.sac"
 
 
 @dataclass
@@ -29,7 +34,7 @@ class Args:
     seed: int = 0
     """seed of torch, numpy, python and the envs (copy c gets seed + c)"""
     scenario: str = "paper"
-    """scenario name (posc_env.parallel_env(scenario=...))"""
+    """'paper' or the path of a YAML/JSON scenario file (posc_env.io.load)"""
     dt: float = common.BENCH_ENV["dt"]
     """sampling period of the env in seconds (0.4 s: the RL-friendly benchmark config)"""
     max_cycles: int = common.BENCH_ENV["max_cycles"]
@@ -82,12 +87,17 @@ class Args:
     """units per hidden layer (two layers, actor and critics alike)"""
     threads: int = 1
     """torch CPU threads"""
+    blas_threads: str = "1"
+    """BLAS threads of numpy/scipy ('default': the libraries' choice; set by re-running the
+    command with OPENBLAS_NUM_THREADS, OMP_NUM_THREADS and MKL_NUM_THREADS)"""
     tensorboard: bool = True
     """write TensorBoard logs under runs_dir"""
     runs_dir: str = "runs"
-    """where TensorBoard logs go"""
+    """where runs go: TensorBoard logs in <runs_dir>/<run name>, and the checkpoint too unless
+    --save-dir names a folder"""
     save_dir: str = ""
-    """where the checkpoint goes (default checkpoints/sac_s<seed>)"""
+    """where the checkpoint goes (default: <runs_dir>/<run name>, untracked; the benchmark loads
+    checkpoints/sac_s<seed>, which --save-dir checkpoints/sac_s<seed> replaces)"""
     progress_bar: bool = True
     """show SB3's progress bar (tqdm + rich)"""
 
@@ -120,31 +130,19 @@ def make_model(args: Args, venv, logger=None):
 
 def main(argv: list[str] | None = None) -> dict:
     argv = sys.argv[1:] if argv is None else argv
-    args = common.parse_args(Args, argv, description=__doc__.split("\n")[0])
-    common.check_mode(args.mode)
-    common.seed_everything(args.seed, args.threads)
-    save_dir = common.default_save_dir(args, "sac")
-    save_dir.mkdir(parents=True, exist_ok=True)
-    if args.mode == "independent":
-        return common.train_independent(args, "sac", make_model, save_dir, argv)
-    venv = common.make_vec_env(args)
-    logger, run = common.make_logger(args, "sac", save_dir)
-    model = make_model(args, venv, logger)
-    t0 = time.perf_counter()
-    # One log row per round of episodes (all slots of a copy finish together).
-    model.learn(
-        total_timesteps=args.total_timesteps,
-        progress_bar=args.progress_bar,
-        log_interval=venv.num_envs,
-    )
-    wall = time.perf_counter() - t0
-    config = common.save_run(model, venv, args, "sac", save_dir, wall, run, argv)
-    print(
-        f"sac seed {args.seed}: {config['total_timesteps']} steps in {wall:.1f} s "
-        f"({config['fps']:.0f} steps/s) -> {Path(save_dir)}"
-    )
-    return config
+    args = common.parse_args(Args, argv, __doc__.split("\n")[0], prog=PROG)
+
+    def learn(model, venv):
+        # One log row per round of episodes (all slots of a copy finish together).
+        model.learn(
+            total_timesteps=args.total_timesteps,
+            progress_bar=args.progress_bar,
+            log_interval=venv.num_envs,
+        )
+
+    return common.train(args, "sac", make_model, learn, 1, argv)
 
 
 if __name__ == "__main__":
-    main()
+    limit_blas_threads("train.sac", sys.argv[1:])
+    cli.main(main, PROG)

@@ -1,0 +1,108 @@
+"""Named env configs, versioned as Gymnasium names its envs: ``make("bench-v0")``.
+
+A config is a dict of :func:`posc_env.parallel_env` keyword arguments (the disturbance is chosen
+per run). ``"bench-v0"`` is the benchmark's: ``python -m baselines.compare`` evaluates every policy
+on it and ``python -m train.ppo`` / ``train.sac`` train on it by default. A new version gets a
+new name; an old name keeps its meaning.
+
+``bench-v0`` is the paper's scenario sampled every ``dt = 0.4`` s for ``max_cycles = 250`` steps
+(100 s): long enough for the reference controller to settle (its error decays within ~20 s),
+coarse enough that an episode has few steps for ``gamma = 0.95``. Why 0.4 and not 0.5: the
+certificates are for the continuous-time loop; held over a sample, the designed gains
+(``K1 = -2.10`` on agents 5, 6, 8) give ``1 + dt K1 < 0`` at dt = 0.5 and the output-feedback loop
+then drives ``x_8`` to -0.45 in 5 of 20 episodes; at dt = 0.4 (``1 + dt K1 = 0.16``) and below no
+reference variant leaves the positive orthant.
+
+Scenarios in a config are ``"paper"``, a :class:`~posc_env.scenario.Scenario`, or the path of a
+YAML/JSON scenario file (:func:`posc_env.io.load`); :func:`resolve` turns a config into the
+keyword arguments ``parallel_env`` and ``vector_env`` take.
+
+Example
+-------
+>>> import posc_env.configs as configs
+>>> env = configs.make("bench-v0", disturbance="abs_sin")
+>>> env.dt, env.max_cycles
+(0.4, 250)
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from .errors import ValidationError
+from .io import FORMATS
+from .scenario import Scenario
+
+#: The benchmark env (``"bench-v0"``).
+BENCH_V0: dict[str, Any] = {
+    "scenario": "paper",
+    "dt": 0.4,
+    "max_cycles": 250,
+    "observation": "state",
+    "reference": "generator",
+    "positivity": "monitor",
+}
+
+_CONFIGS: dict[str, dict[str, Any]] = {"bench-v0": BENCH_V0}
+
+
+def names() -> list[str]:
+    """The registered config names."""
+    return sorted(_CONFIGS)
+
+
+def register(name: str, kwargs: dict[str, Any]) -> None:
+    """Register ``kwargs`` (``parallel_env`` keyword arguments) under a new ``name``."""
+    if not isinstance(name, str) or not name:
+        raise ValidationError(f"config name must be a non-empty string; found {name!r}")
+    if name in _CONFIGS:
+        raise ValidationError(
+            f"config {name!r} is already registered; give a new version a new name"
+        )
+    _CONFIGS[name] = dict(kwargs)
+
+
+def get(name: str) -> dict[str, Any]:
+    """A copy of the keyword arguments registered as ``name``."""
+    if name not in _CONFIGS:
+        options = ", ".join(repr(n) for n in names())
+        raise ValidationError(f"unknown env config {name!r}; registered: {options}")
+    return dict(_CONFIGS[name])
+
+
+def scenario(spec: Any) -> Any:
+    """``"paper"`` or a Scenario as they are; a ``.yaml``/``.yml``/``.json`` path loaded."""
+    if isinstance(spec, Scenario) or spec == "paper":
+        return spec
+    if isinstance(spec, (str, Path)) and Path(spec).suffix.lower() in FORMATS:
+        from .io import load
+
+        if not Path(spec).is_file():
+            raise ValidationError(f"scenario file {str(spec)!r} not found")
+        return load(spec)
+    raise ValidationError(
+        f"scenario must be 'paper', a Scenario or a .yaml/.yml/.json file; found {spec!r}"
+    )
+
+
+def resolve(kwargs: dict[str, Any]) -> dict[str, Any]:
+    """``kwargs`` with its scenario resolved by :func:`scenario` (a file read, if it names one)."""
+    out = dict(kwargs)
+    if "scenario" in out:
+        out["scenario"] = scenario(out["scenario"])
+    return out
+
+
+def make(name: str = "bench-v0", **overrides: Any) -> Any:
+    """``parallel_env`` of the config ``name``, with ``overrides`` on top."""
+    from . import parallel_env
+
+    return parallel_env(**resolve({**get(name), **overrides}))
+
+
+def make_vector(num_envs: int, name: str = "bench-v0", **overrides: Any) -> Any:
+    """``vector_env(num_envs, ...)`` of the config ``name``, with ``overrides`` on top."""
+    from .vector import vector_env
+
+    return vector_env(num_envs, **resolve({**get(name), **overrides}))
