@@ -61,6 +61,7 @@ def check_exponential(E: Array, what: str, h: float, where: str = "") -> Array:
         )
     return E
 
+
 #: Largest negative round-off tolerated (and zeroed) in a matrix that must be nonnegative.
 ROUNDOFF = 1e-12
 #: Gauss--Legendre nodes per step for callable disturbances.

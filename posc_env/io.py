@@ -106,7 +106,7 @@ def load(path: str | os.PathLike[str]) -> Scenario:
         import yaml
 
         try:
-            spec = yaml.load(text, Loader=_yaml_loader())  # noqa: S506 (a SafeLoader subclass)
+            spec = yaml.load(text, Loader=_yaml_loader())  # a SafeLoader subclass
         except yaml.YAMLError as exc:
             mark = getattr(exc, "problem_mark", None)
             where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark else ""

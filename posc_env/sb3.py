@@ -29,9 +29,11 @@ writes it) reaches SB3's logger as ``rollout/ep_rew_mean``, the mean *per-agent*
 
 from __future__ import annotations
 
+import hashlib
 import json
 import pickle
 import time
+import zipfile
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -42,7 +44,14 @@ import numpy as np
 
 from .env import PositiveConsensusEnv
 from .errors import ValidationError
-from .validation import Array, check_positive_scalar
+from .validation import (
+    Array,
+    as_vector,
+    check_keys,
+    check_nonnegative,
+    check_positive_scalar,
+    is_number,
+)
 
 try:  # the adapters need stable-baselines3; the rest of posc_env does not
     from stable_baselines3.common.vec_env.base_vec_env import VecEnv
@@ -60,8 +69,11 @@ __all__ = [
     "SharedPolicy",
     "SharedPolicyVecEnv",
     "SingleAgentPolicy",
+    "ZeroInput",
     "check_action_scale",
+    "convert_checkpoint",
     "load_checkpoint",
+    "save_checkpoint_part",
 ]
 
 
@@ -364,18 +376,31 @@ class SharedPolicyVecEnv(VecEnv):
 class ObsNormalizer:
     """Frozen observation statistics of a ``VecNormalize``: ``clip((o - mean) / sqrt(var + eps))``.
 
+    Stored as JSON (:meth:`save` / :meth:`load`): a data format, so reading one back cannot run
+    code (``VecNormalize.save`` writes a pickle; :meth:`from_vecnormalize_pickle` reads those,
+    for trusted files only).
+
     Parameters
     ----------
     mean, var : (obs_dim,) array_like
+        Finite; ``var >= 0``.
     clip_obs : float
     epsilon : float
     """
 
+    #: The ``format`` field of the JSON file.
+    FORMAT = "posc_env.ObsNormalizer/1"
+
     def __init__(self, mean: Any, var: Any, clip_obs: float = 10.0, epsilon: float = 1e-8) -> None:
-        self.mean = np.asarray(mean, dtype=np.float64).copy()
-        self.var = np.asarray(var, dtype=np.float64).copy()
-        self.clip_obs = float(clip_obs)
-        self.epsilon = float(epsilon)
+        self.mean = as_vector(mean, "mean", "ObsNormalizer").copy()
+        self.var = as_vector(var, "var", "ObsNormalizer", size=self.mean.size).copy()
+        check_nonnegative(self.var, "var", "ObsNormalizer")
+        self.clip_obs = check_positive_scalar(clip_obs, "clip_obs", "ObsNormalizer")
+        self.epsilon = check_positive_scalar(epsilon, "epsilon", "ObsNormalizer")
+
+    @property
+    def obs_dim(self) -> int:
+        return int(self.mean.size)
 
     @classmethod
     def from_vecnormalize(cls, vn: Any) -> ObsNormalizer | None:
@@ -385,11 +410,52 @@ class ObsNormalizer:
         return cls(vn.obs_rms.mean, vn.obs_rms.var, vn.clip_obs, vn.epsilon)
 
     @classmethod
-    def load(cls, path: str | Path) -> ObsNormalizer | None:
-        """From a ``VecNormalize.save`` pickle, without needing a VecEnv to attach it to."""
+    def from_vecnormalize_pickle(cls, path: str | Path) -> ObsNormalizer | None:
+        """From a ``VecNormalize.save`` pickle. **Unpickling runs code: trusted files only**
+        (it exists to convert old checkpoints, :func:`convert_checkpoint`)."""
         with open(path, "rb") as f:
-            vn = pickle.load(f)  # only files the train scripts wrote
+            vn = pickle.load(f)  # trusted files only, see the docstring
         return cls.from_vecnormalize(vn)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain data (floats written by ``repr``: the JSON round trip is exact)."""
+        return {
+            "format": self.FORMAT,
+            "obs_dim": self.obs_dim,
+            "mean": self.mean.tolist(),
+            "var": self.var.tolist(),
+            "clip_obs": self.clip_obs,
+            "epsilon": self.epsilon,
+        }
+
+    def save(self, path: str | Path) -> Path:
+        """Write the statistics as JSON to ``path``."""
+        p = Path(path)
+        p.write_text(json.dumps(self.to_dict(), indent=1) + "\n", encoding="utf-8")
+        return p
+
+    @classmethod
+    def load(cls, path: str | Path) -> ObsNormalizer:
+        """Read a file written by :meth:`save`; every defect is a ValidationError naming it."""
+        p = Path(path)
+        spec = _read_json(p)
+        check_keys(
+            spec,
+            {"format", "obs_dim", "mean", "var", "clip_obs", "epsilon"},
+            str(p),
+            ("format", "obs_dim", "mean", "var", "clip_obs", "epsilon"),
+        )
+        if spec["format"] != cls.FORMAT:
+            raise ValidationError(f"{p}: format {spec['format']!r} is not {cls.FORMAT!r}")
+        try:
+            norm = cls(spec["mean"], spec["var"], spec["clip_obs"], spec["epsilon"])
+        except ValidationError as exc:
+            raise type(exc)(f"{p}: {exc}") from None
+        if spec["obs_dim"] != norm.obs_dim:
+            raise ValidationError(
+                f"{p}: obs_dim = {spec['obs_dim']!r} but mean has {norm.obs_dim} entries"
+            )
+        return norm
 
     def normalize_obs(self, obs: Array) -> Array:
         o = (np.asarray(obs, dtype=np.float64) - self.mean) / np.sqrt(self.var + self.epsilon)
@@ -485,11 +551,14 @@ class IndependentPolicy:
 # --- independent learners -----------------------------------------------------------------
 
 
-def _zero_input(m: int) -> Callable[..., Array]:
-    def act(obs: Array, deterministic: bool = True) -> Array:
-        return np.zeros(m)
+class ZeroInput:
+    """The policy ``obs -> 0`` of an agent with ``m`` inputs (a class, so views pickle)."""
 
-    return act
+    def __init__(self, m: int) -> None:
+        self.m = int(m)
+
+    def __call__(self, obs: Array, deterministic: bool = True) -> Array:
+        return np.zeros(self.m)
 
 
 class AgentView(gymnasium.Env):
@@ -540,7 +609,7 @@ class AgentView(gymnasium.Env):
         if unknown:
             raise ValidationError(f"AgentView.set_others: unknown agent(s) {unknown}")
         self._others = {
-            a: others.get(a, _zero_input(int(self.env.action_space(a).shape[0])))
+            a: others.get(a, ZeroInput(int(self.env.action_space(a).shape[0])))
             for a in self.env.possible_agents
             if a != self.agent
         }
@@ -575,6 +644,300 @@ class AgentView(gymnasium.Env):
 # --- checkpoints --------------------------------------------------------------------------------
 
 ALGOS = ("ppo", "sac")
+MODEL_FILE = "model.zip"
+NORMALIZER_FILE = "normalizer.json"
+LEGACY_NORMALIZER_FILE = "vecnormalize.pkl"
+#: SB3's policy class per algorithm, as its ``data`` entry names it (module, class).
+POLICY_CLASSES = {
+    "ppo": ("stable_baselines3.common.policies", "ActorCriticPolicy"),
+    "sac": ("stable_baselines3.sac.policies", "SACPolicy"),
+}
+#: The cloudpickled entries of SB3's ``data`` that :func:`load_checkpoint` replaces by objects
+#: it builds itself (so nothing in the file is unpickled); any other one is refused.
+SERIALIZED_KEYS = {
+    "ppo": {
+        "policy_class",
+        "observation_space",
+        "action_space",
+        "lr_schedule",
+        "clip_range",
+        "clip_range_vf",
+        "rollout_buffer_class",
+        "_last_obs",
+        "_last_episode_starts",
+        "_last_original_obs",
+        "ep_info_buffer",
+        "ep_success_buffer",
+    },
+    "sac": {
+        "policy_class",
+        "observation_space",
+        "action_space",
+        "lr_schedule",
+        "train_freq",
+        "replay_buffer_class",
+        "_last_obs",
+        "_last_episode_starts",
+        "_last_original_obs",
+        "ep_info_buffer",
+        "ep_success_buffer",
+    },
+}
+
+
+def _read_json(path: Path) -> Any:
+    """A JSON file, or a ValidationError naming it (missing, unreadable, truncated, invalid)."""
+    if not path.is_file():
+        raise ValidationError(f"{path}: file not found")
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError as exc:
+        raise ValidationError(f"{path}: not UTF-8 text ({exc.reason})") from None
+    except json.JSONDecodeError as exc:
+        raise ValidationError(
+            f"{path}: not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg}); the "
+            "file is truncated or corrupted"
+        ) from None
+    except (ValueError, RecursionError) as exc:
+        raise ValidationError(f"{path}: not valid JSON ({exc})") from None
+
+
+def file_sha256(path: Path) -> str:
+    """Hex SHA-256 of a file's bytes."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def layout_record(env: PositiveConsensusEnv, agent: str | None = None) -> dict[str, Any]:
+    """What a checkpoint's config.json records of the layout it was trained on: the shared
+    padded layout, or (``agent`` given) one agent's own observation and action sizes."""
+    if agent is None:
+        lay = SharedLayout.from_env(env)
+        return {
+            "agents": list(lay.agents),
+            "obs_dim": lay.obs_dim,
+            "act_dim": lay.act_dim,
+            "act_sizes": list(lay.act_sizes),
+        }
+    return {
+        "obs_dim": int(env.observation_space(agent).shape[0]),
+        "act_dim": int(env.action_space(agent).shape[0]),
+    }
+
+
+def save_checkpoint_part(
+    folder: Path, model: Any, normalizer: ObsNormalizer | None, prefix: str = ""
+) -> dict[str, dict[str, str]]:
+    """Write ``model.zip`` and (if any) ``normalizer.json`` into ``folder``.
+
+    Returns the ``files`` records for config.json: ``{prefix + name: {"sha256": ...}}``; with
+    them :func:`load_checkpoint` refuses a part that was replaced, truncated or swapped.
+    """
+    folder.mkdir(parents=True, exist_ok=True)
+    model.save(folder / MODEL_FILE)
+    names = [MODEL_FILE]
+    if normalizer is not None:
+        normalizer.save(folder / NORMALIZER_FILE)
+        names.append(NORMALIZER_FILE)
+    return {prefix + n: {"sha256": file_sha256(folder / n)} for n in names}
+
+
+def _check_file(folder: Path, name: str, files: Mapping[str, Any], cfg_file: Path) -> None:
+    """``folder / name`` is the file config.json records (same SHA-256)."""
+    rel = (folder / name).relative_to(cfg_file.parent).as_posix()
+    rec = files.get(rel)
+    if not isinstance(rec, dict) or not isinstance(rec.get("sha256"), str):
+        raise ValidationError(f"{cfg_file}: files[{rel!r}] with its sha256 is missing")
+    if file_sha256(folder / name) != rec["sha256"]:
+        raise ValidationError(
+            f"{folder / name}: its SHA-256 differs from the one {cfg_file.name} records: the file "
+            "was changed, truncated or replaced (for example by another checkpoint's)"
+        )
+
+
+def _zip_data(zip_path: Path, algo: str) -> dict[str, Any]:
+    """The JSON ``data`` member of an SB3 zip, checked for the algorithm, without unpickling."""
+    if not zip_path.is_file():
+        raise ValidationError(f"{zip_path}: file not found")
+    try:
+        with zipfile.ZipFile(zip_path) as archive:
+            names = archive.namelist()
+            for member in ("data", "policy.pth"):
+                if member not in names:
+                    raise ValidationError(f"{zip_path}: the archive has no {member!r} member")
+            bad = archive.testzip()
+            if bad is not None:
+                raise ValidationError(f"{zip_path}: member {bad!r} is corrupted (CRC mismatch)")
+            raw = archive.read("data")
+    except (zipfile.BadZipFile, EOFError, OSError) as exc:
+        raise ValidationError(
+            f"{zip_path}: not a readable zip archive ({exc}); the file is truncated or corrupted"
+        ) from None
+    try:
+        data = json.loads(raw.decode("utf-8"))
+    except (UnicodeDecodeError, ValueError, RecursionError) as exc:
+        raise ValidationError(f"{zip_path}: its 'data' member is not valid JSON ({exc})") from None
+    if not isinstance(data, dict):
+        raise ValidationError(f"{zip_path}: its 'data' member is not a mapping")
+    module, name = POLICY_CLASSES[algo]
+    pc = data.get("policy_class")
+    found = pc.get("__module__") if isinstance(pc, dict) else None
+    init = str(pc.get("__init__", "")) if isinstance(pc, dict) else ""
+    if found != module or f"{name}.__init__" not in init:
+        other = [a for a, (m, _) in POLICY_CLASSES.items() if m == found]
+        hint = f" (it is a {other[0]} model)" if other else ""
+        raise ValidationError(
+            f"{zip_path}: the policy class is not {module}.{name}, the {algo} policy that "
+            f"config.json names{hint}"
+        )
+    unknown = sorted(
+        k
+        for k, v in data.items()
+        if isinstance(v, dict) and ":serialized:" in v and k not in SERIALIZED_KEYS[algo]
+    )
+    if unknown:
+        raise ValidationError(
+            f"{zip_path}: 'data' holds pickled entries {unknown} that load_checkpoint does not "
+            "rebuild; refusing to unpickle them (an untrusted file could run code)"
+        )
+    return data
+
+
+def _space_shape(data: Mapping[str, Any], key: str) -> tuple[int, ...] | None:
+    shape = data.get(key, {}).get("_shape") if isinstance(data.get(key), dict) else None
+    return tuple(shape) if isinstance(shape, list) else None
+
+
+def _custom_objects(
+    algo: str, data: Mapping[str, Any], obs_space: Any, act_space: Any, args: Mapping[str, Any]
+) -> dict[str, Any]:
+    """Replacements for every cloudpickled entry of SB3's ``data`` (see SERIALIZED_KEYS)."""
+    import importlib
+
+    module, name = POLICY_CLASSES[algo]
+    out: dict[str, Any] = {
+        "policy_class": getattr(importlib.import_module(module), name),
+        "observation_space": obs_space,
+        "action_space": act_space,
+        "lr_schedule": None,  # rebuilt from the plain learning_rate by SB3's _setup_model
+        "_last_obs": None,
+        "_last_episode_starts": None,
+        "_last_original_obs": None,
+        "ep_info_buffer": None,
+        "ep_success_buffer": None,
+    }
+    if algo == "ppo":
+        out.update(
+            clip_range=float(args.get("clip_range", 0.2)),
+            clip_range_vf=None,
+            rollout_buffer_class=None,
+        )
+    else:
+        out.update(train_freq=(int(args.get("train_freq", 1)), "step"), replay_buffer_class=None)
+    lr = data.get("learning_rate")
+    if not is_number(lr):
+        out["learning_rate"] = float(args.get("learning_rate", 3e-4))
+    return out
+
+
+def _load_model(
+    folder: Path, algo: str, obs_space: Any, act_space: Any, cfg: Mapping[str, Any], cfg_file: Path
+) -> Any:
+    """One SB3 model, pickle-free, checked against config.json's algorithm, layout and hash."""
+    from stable_baselines3 import PPO, SAC
+
+    zip_path = folder / MODEL_FILE
+    data = _zip_data(zip_path, algo)
+    for key, space in (("observation_space", obs_space), ("action_space", act_space)):
+        shape = _space_shape(data, key)
+        if shape != space.shape:
+            raise ValidationError(
+                f"{zip_path}: the model's {key} has shape {shape}; the env layout of "
+                f"{cfg_file.name} has {space.shape} (wrong env layout)"
+            )
+    _check_file(folder, MODEL_FILE, cfg["files"], cfg_file)
+    cls = {"ppo": PPO, "sac": SAC}[algo]
+    custom = _custom_objects(algo, data, obs_space, act_space, cfg.get("args", {}))
+    try:
+        model = cls.load(zip_path, device="cpu", custom_objects=custom, print_system_info=False)
+    except Exception as exc:  # SB3/torch raise many kinds; name the file and the cause
+        raise ValidationError(f"{zip_path}: SB3 could not load the model ({exc!r})") from None
+    for pname, tensor in model.policy.state_dict().items():
+        t = tensor.detach().cpu().numpy()
+        if t.dtype.kind == "f" and not np.isfinite(t).all():
+            raise ValidationError(f"{zip_path}: weights {pname!r} hold NaN or infinite values")
+    return model
+
+
+def _load_normalizer(
+    folder: Path, expected: bool, obs_dim: int, cfg: Mapping[str, Any], cfg_file: Path
+) -> ObsNormalizer | None:
+    """The part's normalizer, present exactly when config.json says ``normalize``."""
+    path = folder / NORMALIZER_FILE
+    legacy = folder / LEGACY_NORMALIZER_FILE
+    if not path.is_file():
+        if legacy.is_file():
+            raise ValidationError(
+                f"{legacy}: a pickled normalizer; load_checkpoint reads only {NORMALIZER_FILE} "
+                "(JSON). If you trust the file, convert the checkpoint once with "
+                f"posc_env.sb3.convert_checkpoint({str(cfg_file.parent)!r})"
+            )
+        if expected:
+            raise ValidationError(
+                f"{path}: missing, but {cfg_file.name} says the policy was trained on "
+                "normalised observations (normalize: true)"
+            )
+        return None
+    if not expected:
+        raise ValidationError(
+            f"{path}: present, but {cfg_file.name} says the policy was trained without "
+            "observation normalisation (normalize: false)"
+        )
+    norm = ObsNormalizer.load(path)
+    if norm.obs_dim != obs_dim:
+        raise ValidationError(
+            f"{path}: statistics for {norm.obs_dim} observation entries; the model observes "
+            f"{obs_dim} (a normalizer from another env layout)"
+        )
+    _check_file(folder, NORMALIZER_FILE, cfg["files"], cfg_file)
+    return norm
+
+
+def _check_layout(recorded: Any, actual: dict[str, Any], where: str) -> None:
+    if recorded != actual:
+        raise ValidationError(
+            f"{where}: the checkpoint was trained on the layout {recorded}; the env has "
+            f"{actual} (wrong env layout)"
+        )
+
+
+def _config(path: Path) -> tuple[dict[str, Any], Path]:
+    cfg_file = path / "config.json"
+    if not cfg_file.is_file():
+        raise ValidationError(f"load_checkpoint: {cfg_file} not found (not a checkpoint folder)")
+    cfg = _read_json(cfg_file)
+    if not isinstance(cfg, dict):
+        raise ValidationError(f"{cfg_file}: not a mapping")
+    for key in ("algo", "env", "action_scale", "normalize"):
+        if key not in cfg:
+            raise ValidationError(f"{cfg_file}: missing key {key!r}")
+    if cfg["algo"] not in ALGOS:
+        raise ValidationError(f"{cfg_file}: algo {cfg['algo']!r} not one of {ALGOS}")
+    if cfg.get("mode", "shared") not in ("shared", "independent"):
+        raise ValidationError(f"{cfg_file}: mode {cfg.get('mode')!r} not 'shared'/'independent'")
+    if not isinstance(cfg["env"], dict):
+        raise ValidationError(f"{cfg_file}: env must be a mapping of parallel_env arguments")
+    if not isinstance(cfg["normalize"], bool):
+        raise ValidationError(f"{cfg_file}: normalize must be true or false")
+    if "files" not in cfg or "layout" not in cfg:
+        legacy = " or convert it with posc_env.sb3.convert_checkpoint (trusted files only)"
+        raise ValidationError(
+            f"{cfg_file}: no 'files' and 'layout' records (a checkpoint written before "
+            f"checksummed checkpoints); retrain it{legacy}"
+        )
+    if not isinstance(cfg["files"], dict):
+        raise ValidationError(f"{cfg_file}: files must be a mapping name -> {{sha256}}")
+    check_positive_scalar(cfg["action_scale"], "action_scale", str(cfg_file))
+    return cfg, cfg_file
 
 
 def load_checkpoint(
@@ -585,39 +948,131 @@ def load_checkpoint(
     Parameters
     ----------
     path : str or Path
-        Folder with ``config.json`` and ``model.zip`` (+ ``vecnormalize.pkl``), or, for
-        ``mode="independent"``, one such pair per agent in a sub-folder named after the agent.
+        Folder with ``config.json``, ``model.zip`` and (when trained with ``normalize``)
+        ``normalizer.json``; for ``mode="independent"``, one model/normalizer pair per agent
+        in a sub-folder named after the agent.
     env : PositiveConsensusEnv, optional
         The env to act in (default: one built from the checkpoint's env config). Its layout must
         match the one trained on.
-    """
-    from stable_baselines3 import PPO, SAC
 
+    Raises
+    ------
+    ValidationError
+        Naming the file and what is wrong, for every mismatch with ``config.json`` and every
+        corruption: a missing part; a normalizer present although the policy was trained
+        without one, or missing although it was trained with one, or from another checkpoint
+        (its SHA-256 differs from the recorded one) or another layout; a model of the other
+        algorithm (its policy class); a model or env whose observation/action layout differs
+        from the recorded one; a truncated or corrupted zip or JSON file; missing keys; NaN or
+        infinite weights; a checkpoint without checksums (written before them: see
+        :func:`convert_checkpoint`).
+
+    Notes
+    -----
+    **Trust boundary.** Nothing this function reads is unpickled by Python's ``pickle``:
+
+    - ``config.json`` and ``normalizer.json`` are JSON.
+    - SB3's ``model.zip`` keeps most of its ``data`` member as JSON, but entries it cannot
+      write as JSON (the policy class, the spaces, schedules, buffers) are base64
+      ``cloudpickle`` blobs, which ``PPO.load`` would unpickle (arbitrary code; see SB3 issue
+      DLR-RM/stable-baselines3#2281). Here the ``data`` member is read first as plain JSON: its
+      policy class must be the one of ``config.json``'s algorithm, its spaces must have the
+      recorded shapes, and every pickled entry must be one of :data:`SERIALIZED_KEYS`, which
+      are then *all* passed to SB3 as ``custom_objects`` (objects built here from the config),
+      so SB3 skips unpickling them (``json_to_data`` replaces a key found in
+      ``custom_objects`` before looking at it). An unknown pickled entry is refused.
+    - The tensors (``policy.pth`` ...) are read by SB3 with ``torch.load(...,
+      weights_only=True)``, torch's restricted unpickler that rebuilds only tensors and plain
+      containers and refuses any other global.
+
+    What remains trusted is torch's ``weights_only`` loader and the zip/JSON parsers. The
+    SHA-256 records of ``config.json`` detect accidental or mismatched files, not an attacker
+    (who can rewrite ``config.json`` too). ``print_system_info`` is off, so nothing from the
+    file is printed.
+    """
     path = Path(path)
-    cfg_file = path / "config.json"
-    if not cfg_file.is_file():
-        raise ValidationError(f"load_checkpoint: {cfg_file} not found (not a checkpoint folder)")
-    cfg = json.loads(cfg_file.read_text())
-    algo = cfg.get("algo")
-    if algo not in ALGOS:
-        raise ValidationError(f"load_checkpoint: {cfg_file}: algo {algo!r} not one of {ALGOS}")
-    cls = {"ppo": PPO, "sac": SAC}[algo]
+    cfg, cfg_file = _config(path)
+    algo = cfg["algo"]
     if env is None:
         from . import parallel_env
 
-        env = parallel_env(**cfg["env"])
+        try:
+            env = parallel_env(**cfg["env"])
+        except (ValidationError, TypeError) as exc:
+            raise ValidationError(f"{cfg_file}: env: {exc}") from None
+    env = _check_env(env, "load_checkpoint")
     scale = float(cfg["action_scale"])
-
-    def part(folder: Path) -> tuple[Any, ObsNormalizer | None]:
-        model = cls.load(folder / "model.zip", device="cpu")
-        vn = folder / "vecnormalize.pkl"
-        return model, (ObsNormalizer.load(vn) if vn.is_file() else None)
-
+    box = gymnasium.spaces.Box
     if cfg.get("mode", "shared") == "shared":
-        model, norm = part(path)
+        lay = SharedLayout.from_env(env)
+        _check_layout(cfg["layout"], layout_record(env), f"{cfg_file}: layout")
+        model = _load_model(path, algo, lay.observation_space, lay.action_space, cfg, cfg_file)
+        norm = _load_normalizer(path, cfg["normalize"], lay.obs_dim, cfg, cfg_file)
         return SharedPolicy(model, env, scale, norm)
+    recorded = cfg["layout"]
+    if not isinstance(recorded, dict) or sorted(recorded) != sorted(env.possible_agents):
+        names = sorted(recorded) if isinstance(recorded, dict) else recorded
+        raise ValidationError(
+            f"{cfg_file}: layout names agents {names}; the env has {env.possible_agents} "
+            "(wrong env layout)"
+        )
     learners = {}
     for a in env.possible_agents:
-        model, norm = part(path / a)
+        _check_layout(cfg["layout"][a], layout_record(env, a), f"{cfg_file}: layout[{a!r}]")
+        m = int(env.action_space(a).shape[0])
+        model = _load_model(
+            path / a,
+            algo,
+            env.observation_space(a),
+            box(-1.0, 1.0, (m,), np.float32),
+            cfg,
+            cfg_file,
+        )
+        obs_dim = int(env.observation_space(a).shape[0])
+        norm = _load_normalizer(path / a, cfg["normalize"], obs_dim, cfg, cfg_file)
         learners[a] = SingleAgentPolicy(model, scale, norm)
     return IndependentPolicy(learners)
+
+
+def convert_checkpoint(path: str | Path) -> Path:
+    """Convert a checkpoint folder written before checksummed checkpoints, in place.
+
+    Reads each ``vecnormalize.pkl`` (a pickle: **only for checkpoints you trust**), writes its
+    statistics to ``normalizer.json``, removes the pickle, and records in ``config.json`` the
+    SHA-256 of every part (``files``) and the layout trained on (``layout``, from the
+    checkpoint's env config). The models are not touched, so the policy's actions are
+    unchanged. Only the folder named by ``path`` is written.
+
+    Returns
+    -------
+    Path
+        The updated ``config.json``.
+    """
+    from . import parallel_env
+
+    path = Path(path)
+    cfg_file = path / "config.json"
+    cfg = _read_json(cfg_file)
+    env = parallel_env(**cfg["env"])
+    mode = cfg.get("mode", "shared")
+    parts = [(path, None)] if mode == "shared" else [(path / a, a) for a in env.possible_agents]
+    files: dict[str, Any] = {}
+    layout: dict[str, Any] = {}
+    for folder, agent in parts:
+        pkl = folder / LEGACY_NORMALIZER_FILE
+        norm = ObsNormalizer.from_vecnormalize_pickle(pkl) if pkl.is_file() else None
+        if norm is not None:
+            norm.save(folder / NORMALIZER_FILE)
+        if pkl.is_file():
+            pkl.unlink()
+        prefix = "" if agent is None else f"{agent}/"
+        names = [MODEL_FILE] + ([NORMALIZER_FILE] if norm is not None else [])
+        files.update({prefix + n: {"sha256": file_sha256(folder / n)} for n in names})
+        if agent is None:
+            layout = layout_record(env)
+        else:
+            layout[agent] = layout_record(env, agent)
+    cfg["files"] = files
+    cfg["layout"] = layout
+    cfg_file.write_text(json.dumps(cfg, indent=2) + "\n", encoding="utf-8")
+    return cfg_file

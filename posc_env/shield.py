@@ -38,6 +38,14 @@ combination of the inputs, and the corner ``u_i = b 1`` makes every component of
   (1). Its answer is then moved the smallest fraction of the way towards the corner ``b 1``
   that makes (1) hold exactly, so solver tolerance never leaves a component at ``-1e-9``.
 
+Agents without inputs (``m_i = 0``) are supported: nothing can be changed for them, and a step
+whose next sample (1) would be negative is reported infeasible.
+
+Infeasibility has its own threshold, :data:`INFEASIBLE_TOL` (relative): a component of (1) at the
+corner ``u_i = b 1`` counts as broken only below ``-INFEASIBLE_TOL * max(1, |(Phi_i x_i)_j|)``.
+It is independent of the env's ``positivity_tol`` (which decides what the env reports as a
+violation of the *state*).
+
 The shield needs the true state ``x_i``: it is a safety layer with model access (the env's own
 exact matrices and state), not something a deployed agent could compute from its observation.
 """
@@ -58,6 +66,25 @@ from .validation import Array
 MARGIN = 1e-12
 #: Clarabel tolerances of the m_i > 1 projection (the feasibility repair makes (1) exact).
 QP_TOL = 1e-10
+#: A step is infeasible when even ``u_i = b 1`` leaves a component of (1) below
+#: ``-INFEASIBLE_TOL * max(1, |(Phi_i x_i)_j|)``: round-off at the boundary never triggers the
+#: corner action, at any scale of the state.
+INFEASIBLE_TOL = 1e-9
+
+
+def segment_sum(values: Array, bounds: Array) -> Array:
+    """Sums of the row segments ``values[bounds[i]:bounds[i + 1]]`` (an empty segment sums to 0).
+
+    ``np.add.reduceat`` gets empty segments wrong (it returns the next row, or fails past the
+    end): this is the same sum, correct for agents without inputs (``m_i = 0``).
+    """
+    csum = np.concatenate([np.zeros((1, *values.shape[1:])), np.cumsum(values, axis=0)])
+    return csum[bounds[1:]] - csum[bounds[:-1]]
+
+
+def segment_any(mask: Array, bounds: Array) -> Array:
+    """``mask`` rows or-ed per segment (as :func:`segment_sum`; an empty segment: False)."""
+    return segment_sum(mask.astype(np.float64), bounds) > 0
 
 
 @dataclass(frozen=True)
@@ -94,12 +121,15 @@ class PositivityShield:
     action_bound : float
         The box ``|u_i| <= b``.
     tol : float
-        A step counts as infeasible only when even ``u_i = b 1`` leaves a component of (1)
-        below ``-tol`` (the env's ``positivity_tol``), so round-off at the boundary never
-        triggers the corner action.
+        Relative infeasibility threshold (default :data:`INFEASIBLE_TOL`): a step counts as
+        infeasible only when even ``u_i = b 1`` leaves a component ``j`` of (1) below
+        ``-tol * max(1, |(Phi_i x_i)_j|)``, so round-off at the boundary never triggers the
+        corner action.
     """
 
-    def __init__(self, engine: Any, dt: float, action_bound: float, tol: float = 1e-9) -> None:
+    def __init__(
+        self, engine: Any, dt: float, action_bound: float, tol: float = INFEASIBLE_TOL
+    ) -> None:
         self.tol = float(tol)
         mats = engine.agent_matrices(dt)
         self.Ad, self.Bd = mats[0], mats[1]
@@ -113,10 +143,11 @@ class PositivityShield:
         agent_of_row = np.repeat(np.arange(self.N), engine.n)
         # Single-input agents: the one input entry of each state row (its agent's column).
         self._single = m == 1
-        col = self.u_start[:-1][agent_of_row]
-        bd = np.asarray(Bd[np.arange(len(agent_of_row)), col]).ravel()
         self._single_rows = self._single[agent_of_row]
-        self._bd = np.where(self._single_rows, bd, 0.0)
+        rows = np.flatnonzero(self._single_rows)
+        bd = np.zeros(len(agent_of_row))
+        bd[rows] = np.asarray(Bd[rows, self.u_start[:-1][agent_of_row[rows]]]).ravel()
+        self._bd = bd
         self._pos = self._bd > 0
         self._inv = np.where(self._pos, 1.0 / np.where(self._pos, self._bd, 1.0), 0.0)
         # Multi-input agents: their dense Gamma_i blocks.
@@ -153,15 +184,15 @@ class PositivityShield:
         ub = np.clip(a, -b, b)
         R0 = self.Ad @ x  # (S, E): the next state for u = 0 and d = 0
         R = R0 - MARGIN * np.abs(R0)
+        tol = self.tol * np.maximum(1.0, np.abs(R0))  # the infeasibility threshold, per row
         E = x.shape[1]
         u = ub.copy()
         infeasible = np.zeros((self.N, E), dtype=bool)
         if self._single.any():
             # Rows that no input reaches must already be >= 0.
-            tol = self.tol
             stuck = self._single_rows[:, None] & ~self._pos[:, None] & (R0 < -tol)
             ratio = np.where(self._pos[:, None], -R * self._inv[:, None], -np.inf)
-            lo = np.maximum.reduceat(ratio, self.x_start[:-1], axis=0)  # (N, E)
+            lo = np.maximum.reduceat(ratio, self.x_start[:-1], axis=0)  # (N, E); n_i >= 1
             short = self._pos[:, None] & (R0 + self._bd[:, None] * b < -tol)
             bad = np.logical_or.reduceat(stuck | short, self.x_start[:-1], axis=0)
             lo_s = lo[self._single]
@@ -170,19 +201,22 @@ class PositivityShield:
             new = np.where(bad[self._single], b, np.minimum(new, b))
             u[self._single_u] = new
             infeasible[self._single] = bad[self._single]
-        for i, xs, us in self._multi:
+        for i, xs, us in self._multi:  # m_i = 0 or m_i > 1
             G = self._gamma[i]
             Ri = R[xs]
+            if G.shape[1] == 0:  # no input: nothing to change, only to report
+                infeasible[i] = (R0[xs] < -tol[xs]).any(axis=0)
+                continue
             slack = Ri + G @ ub[us]
             for e in np.flatnonzero((slack < 0).any(axis=0)):
                 corner = np.full(G.shape[1], b)
-                if (R0[xs][:, e] + G @ corner < -self.tol).any():
+                if (R0[xs][:, e] + G @ corner < -tol[xs][:, e]).any():
                     u[us, e] = corner
                     infeasible[i, e] = True
                 else:
                     u[us, e] = _project_qp(G, Ri[:, e], a[us, e], b)
         diff = u - ub
-        shift = np.sqrt(np.add.reduceat(diff * diff, self.u_start[:-1], axis=0))
+        shift = np.sqrt(segment_sum(diff * diff, self.u_start))
         return ShieldResult(u=u, active=shift > 0, shift=shift, infeasible=infeasible)
 
 

@@ -39,7 +39,7 @@ from pettingzoo.utils.wrappers import BaseParallelWrapper
 
 from .env import PositiveConsensusEnv
 from .errors import ValidationError
-from .shield import PositivityShield, ShieldResult
+from .shield import PositivityShield, ShieldResult, segment_any
 from .validation import Array
 
 __all__ = ["PositivityShieldVectorEnv", "PositivityShieldWrapper", "positivity_shield"]
@@ -102,7 +102,7 @@ class PositivityShieldWrapper(BaseParallelWrapper):
             )
         super().__init__(env)
         self._base = base
-        self.shield = PositivityShield(base.engine, base.dt, base.action_bound, base.positivity_tol)
+        self.shield = PositivityShield(base.engine, base.dt, base.action_bound)
         self.stats = _new_stats()
         self._m = [int(m) for m in base.engine.m]
 
@@ -169,7 +169,7 @@ class PositivityShieldVectorEnv:
     def __init__(self, venv: Any) -> None:
         self.venv = venv
         eng = venv.engine
-        self.shield = PositivityShield(eng, venv.dt, venv.action_bound, venv.positivity_tol)
+        self.shield = PositivityShield(eng, venv.dt, venv.action_bound)
         self.stats = _new_stats()
         self._x_rows = np.concatenate([venv.feature_rows(i, "x") for i in range(venv.N)])
 
@@ -207,7 +207,7 @@ class PositivityShieldVectorEnv:
         X = venv.features()[self._x_rows]
         res = self.shield.project(X, U)
         b = venv.action_bound
-        clipped = np.logical_or.reduceat(np.abs(U) > b, venv.engine.u_start[:-1], axis=0)
+        clipped = segment_any(np.abs(U) > b, venv.engine.u_start)
         out = np.zeros((E, N * D))
         if venv._u_pad:
             out[:, venv._u_cols] = res.u.T
