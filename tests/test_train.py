@@ -33,7 +33,7 @@ def train(algo, tmp_path, *extra):
 @pytest.mark.parametrize("algo", ["ppo", "sac"])
 def test_train_save_load_evaluate(algo, tmp_path):
     cfg, folder = train(algo, tmp_path)
-    for name in ("model.zip", "vecnormalize.pkl", "config.json", "progress.csv"):
+    for name in ("model.zip", "normalizer.json", "config.json", "progress.csv"):
         assert (folder / name).is_file(), name
     saved = json.loads((folder / "config.json").read_text())
     assert saved == cfg

@@ -7,7 +7,7 @@
 
 Every agent of every env copy is one slot of :class:`posc_env.sb3.SharedPolicyVecEnv`; one
 network (with a one-hot agent id in its input) acts for all of them. Writes TensorBoard logs to
-``runs/<run_name>``, and ``model.zip``, ``vecnormalize.pkl``, ``progress.csv`` and
+``runs/<run_name>``, and ``model.zip``, ``normalizer.json``, ``progress.csv`` and
 ``config.json`` (all arguments, the env, the git commit, wall time) to ``--save-dir`` (default:
 the run's own folder, ``runs/<run_name>``). The benchmark loads ``checkpoints/ppo_s<seed>``;
 only an explicit ``--save-dir checkpoints/ppo_s<seed>`` replaces it.

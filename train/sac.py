@@ -9,7 +9,7 @@ Every agent of every env copy is one slot of :class:`posc_env.sb3.SharedPolicyVe
 actor and one pair of critics (with a one-hot agent id in their input) serve all agents, and
 every agent's transition goes into the one replay buffer. Time-limit ends are stored as
 truncations (``handle_timeout_termination``), so the critic bootstraps through them. Writes
-TensorBoard logs to ``runs/<run_name>``, and ``model.zip``, ``vecnormalize.pkl``,
+TensorBoard logs to ``runs/<run_name>``, and ``model.zip``, ``normalizer.json``,
 ``progress.csv`` and ``config.json`` to ``--save-dir`` (default: the run's own folder,
 ``runs/<run_name>``). The benchmark loads ``checkpoints/sac_s<seed>``; only an explicit
 ``--save-dir checkpoints/sac_s<seed>`` replaces it.
