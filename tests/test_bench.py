@@ -1,0 +1,50 @@
+"""python -m posc_env.bench: the MPE2 anchor runs, the default output is untracked, BLAS threads.
+
+No timing is asserted: rates are only checked to be positive.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+
+import pytest
+
+from posc_env import bench, threads
+
+
+def test_mpe2_anchor_runs_and_gives_a_positive_rate():
+    pytest.importorskip("mpe2")
+    module, name = bench.mpe2_simple_spread()
+    assert module is not None and name in bench.MPE2_SPREAD
+    row = bench.bench_mpe2(budget=0.0, repeats=1, max_cycles=60)
+    assert row is not None and row["mpe2_env"] == name
+    assert row["config"] == "mpe2 simple_spread N=8, random actions"
+    assert row["median"] > 0 and row["repeats"] == 1
+
+
+def test_mpe2_missing_says_so(monkeypatch):
+    monkeypatch.setitem(sys.modules, "mpe2", None)  # import mpe2 -> ImportError
+    module, why = bench.mpe2_simple_spread()
+    assert module is None and why.startswith("mpe2 not installed")
+    assert bench.bench_mpe2(budget=0.0, repeats=1) is None
+
+
+def test_quick_writes_under_runs_not_results(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    report = bench.main(["--quick", "--no-ppo"])
+    written = json.loads((tmp_path / "runs" / "bench" / "quick.json").read_text())
+    assert written["quick"] is True and len(written["results"]) == len(report["results"])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["runs"]
+
+
+def test_blas_threads_flag():
+    assert threads.requested([]) == "1"
+    assert threads.requested(["--blas-threads", "2"]) == "2"
+    assert threads.requested(["--x", "1", "--blas-threads=default"]) == "default"
+
+
+def test_no_reexec_when_the_threads_are_set(monkeypatch):
+    monkeypatch.setenv("OPENBLAS_NUM_THREADS", "1")
+    assert threads.limit_blas_threads("posc_env.bench", []) is None
+    assert threads.limit_blas_threads("posc_env.bench", ["--blas-threads", "default"]) is None
