@@ -400,13 +400,34 @@ def write_figures(rep: Reproduction, out: str | Path, dpi: int = 80) -> list[Pat
     d2 = cumulative_trapezoid((rd.d**2).sum(axis=1), rd.t, initial=0.0)
     ie = cumulative_trapezoid((rd.e**2).sum(axis=2), rd.t, axis=0, initial=0.0)
     ide = cumulative_trapezoid(((rd.e - r0.e) ** 2).sum(axis=2), rd.t, axis=0, initial=0.0)
-    fig, axes = plt.subplots(1, 2, figsize=(9, 4))
+    # Agents of one type have the same dynamics and nearly the same curves: one colour per type,
+    # and within a type a line style and a marker of its own, the markers staggered along the
+    # curve, so that no agent hides another.
+    styles = [("-", "o"), ("--", "s"), (":", "^"), ("-.", "D")]
+    look: dict[int, dict[str, Any]] = {}
+    for g, members in enumerate(sc.agent_types()):
+        for k, i in enumerate(members):
+            ls, mk = styles[k % len(styles)]
+            look[i] = {"color": f"C{g}", "ls": ls, "marker": mk, "type": g + 1, "k": k}
+    fig, axes = plt.subplots(1, 2, figsize=(9.5, 4.3))
     for ax, I, lab in (
         (axes[0], ie, r"$\int_0^t \|e_i\|^2$"),
         (axes[1], ide, r"$\int_0^t \|e_i - e_i^{d=0}\|^2$"),
     ):
         for i, a in enumerate(sc.agent_names):
-            ax.plot(rd.t, I[:, i], lw=1.0, label=a.replace("agent_", "agent "))
+            st = look[i]
+            ax.plot(
+                rd.t,
+                I[:, i],
+                lw=1.1,
+                color=st["color"],
+                ls=st["ls"],
+                marker=st["marker"],
+                ms=4,
+                mfc="none",
+                markevery=(0.02 + 0.04 * st["k"], 0.12),
+                label=a.replace("agent_", "agent ") + f" (type {st['type']})",
+            )
         ax.plot(
             rd.t,
             gamma**2 * d2,
@@ -417,6 +438,8 @@ def write_figures(rep: Reproduction, out: str | Path, dpi: int = 80) -> list[Pat
         ax.set_xlabel("t [s]")
         ax.set_title(lab, fontsize=10)
         ax.grid(alpha=0.3)
+    axes[0].set_ylabel(r"$\int_0^t \|e_i\|^2\,d\tau$  and  $\gamma^2 \int_0^t \|d\|^2\,d\tau$")
+    axes[1].set_ylabel(r"$\int_0^t \|e_i - e_i^{d=0}\|^2\,d\tau$")
     axes[0].legend(fontsize=7, ncol=2)
     fig.suptitle(rf"$L_2$ performance, $d = |\sin(0.01t)|$ ({title})", fontsize=10)
     save(fig, "fig3b_l2.png")
