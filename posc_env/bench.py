@@ -404,6 +404,137 @@ def bench_ppo(
     return out
 
 
+# --- library integrations -------------------------------------------------------------------------
+
+
+def _rllib_python() -> str | None:
+    """A Python with the rllib extra: ``POSC_RLLIB_PYTHON``, or the test suite's runs/venv-rllib."""
+    given = os.environ.get("POSC_RLLIB_PYTHON")
+    built = Path("runs/venv-rllib/bin/python")
+    return given if given else (str(built) if built.exists() else None)
+
+
+def bench_integrations(budget: float, repeats: int, quick: bool) -> list[dict[str, Any]]:
+    """Agent-steps/s of each library path in one run, each with its ratio to the raw
+    ``parallel_env`` step loop (``ratio``; random actions, pre-sampled): TorchRL's
+    ``PettingZooWrapper`` with :func:`posc_env.torchrl.group_map`, the native
+    :class:`posc_env.torchrl.PoscTorchRLEnv`, Tianshou's ``PettingZooEnv`` (AEC, SuperSuit
+    padding) and, where an rllib venv is found (:func:`_rllib_python`), RLlib's env runners
+    sampling with an untrained policy (``python -m train.rllib --measure-sampling``)."""
+    env = posc_env.parallel_env(max_cycles=3000)
+    N = env.scenario.n_agents
+    for a in env.possible_agents:
+        env.action_space(a).seed(0)
+    pool = [{a: env.action_space(a).sample() for a in env.possible_agents} for _ in range(POOL)]
+
+    def raw() -> tuple[float, float]:
+        k, secs = _dict_env_rate(env, pool, budget)
+        return k * N, secs
+
+    _log("integrations: raw parallel_env")
+    rows = [("raw parallel_env step loop", _repeat(raw, repeats))]
+    try:
+        import torch
+        from torchrl.envs.libs.pettingzoo import PettingZooWrapper
+
+        from posc_env.torchrl import PoscTorchRLEnv, group_map
+    except ImportError:  # pragma: no cover - needs the marl extra
+        _log("torchrl not installed: TorchRL rows skipped")
+    else:
+        torch.set_num_threads(1)
+
+        def torchrl_rate(tenv: Any, copies: int) -> Callable[[], tuple[float, float]]:
+            tenv.set_seed(0)
+            acts = [tenv.full_action_spec.rand() for _ in range(16)]
+
+            def run() -> tuple[float, float]:
+                td = tenv.reset()
+
+                def step(k: int) -> None:
+                    nonlocal td
+                    td.update(acts[k % len(acts)])
+                    _, td = tenv.step_and_maybe_reset(td)
+
+                k, secs = _timed_steps(step, budget, 20)
+                return k * copies * N, secs
+
+            return run
+
+        pz = posc_env.parallel_env(max_cycles=3000)
+        _log("integrations: TorchRL PettingZooWrapper")
+        wrapped = PettingZooWrapper(pz, group_map=group_map(pz))
+        rows.append(
+            ("TorchRL PettingZooWrapper (group_map)", _repeat(torchrl_rate(wrapped, 1), repeats))
+        )
+        for copies in [1, 64] if quick else [1, 64, 1024]:
+            _log(f"integrations: PoscTorchRLEnv, {copies} copies")
+            native = PoscTorchRLEnv(copies, max_cycles=3000)
+            r = _repeat(torchrl_rate(native, copies), repeats)
+            rows.append((f"TorchRL PoscTorchRLEnv, {copies} copies", r))
+    try:
+        import supersuit
+        from tianshou.env import PettingZooEnv
+    except ImportError:  # pragma: no cover - needs the marl extra
+        _log("tianshou not installed: Tianshou row skipped")
+    else:
+        ts = PettingZooEnv(supersuit.pad_observations_v0(posc_env.env(max_cycles=3000)))
+        act = [np.asarray(pool[k][a]) for k in range(POOL) for a in env.possible_agents]
+
+        def tianshou() -> tuple[float, float]:
+            ts.reset(seed=0)
+
+            def step(k: int) -> None:
+                _, _, term, trunc, _ = ts.step(act[k % len(act)])
+                if term or trunc:
+                    ts.reset()
+
+            return _timed_steps(step, budget, 50)
+
+        _log("integrations: Tianshou PettingZooEnv")
+        rows.append(("Tianshou PettingZooEnv (AEC, padded)", _repeat(tianshou, repeats)))
+    python = _rllib_python()
+    if python is None:
+        _log("no rllib venv (POSC_RLLIB_PYTHON or runs/venv-rllib): RLlib rows skipped")
+    else:
+        runners = "1,2" if (os.cpu_count() or 1) < 4 or quick else "1,2,4"
+        _log(f"integrations: RLlib env runners {runners} ({python})")
+        res = subprocess.run(
+            [python, "-m", "train.rllib", "--measure-sampling", runners, "--max-cycles", "250",
+             "--measure-steps", "200" if quick else "2000", "--train-batch-size", "2000"],
+            capture_output=True, text=True, timeout=900,
+        )  # fmt: skip
+        lines = [ln for ln in res.stdout.splitlines() if ln.startswith("{")]
+        for ln in lines:
+            m = json.loads(ln)
+            rate = float(m["agent_steps_per_s"])
+            rows.append(
+                (
+                    f"RLlib sampling, {m['env_runners']} env runner(s), untrained policy",
+                    {"median": rate, "min": rate, "max": rate, "repeats": 1},
+                )
+            )
+            rate = float(m["learner_agent_steps_per_s"])
+            rows.append(
+                (
+                    f"RLlib PPO learner ({m['env_runners']} runner run), 2000x8 batch, 1 epoch",
+                    {"median": rate, "min": rate, "max": rate, "repeats": 1},
+                )
+            )
+        if not lines:
+            _log(f"RLlib measurement failed: {res.stderr[-800:]}")
+    base = rows[0][1]["median"]
+    return [
+        {
+            "bench": "integration",
+            "config": label,
+            "unit": "agent-steps/s",
+            **r,
+            "ratio": r["median"] / base,
+        }
+        for label, r in rows
+    ]
+
+
 # --- report ---------------------------------------------------------------------------------------
 
 
@@ -480,6 +611,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--repeats", type=int, default=None, help="timed repeats (default 5)")
     parser.add_argument("--no-ppo", action="store_true", help="skip the PPO comparison")
     parser.add_argument(
+        "--no-integrations", action="store_true", help="skip the library-integration rows"
+    )
+    parser.add_argument(
         "--blas-threads",
         default="1",
         help="BLAS threads for the run ('default': leave the library's choice); default 1",
@@ -507,6 +641,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     rows += bench_vector(sizes, [1, 4] if quick else [1, 64, 1024], budget, repeats, designs)
     rows += bench_pipeline(50 if quick else 1000, 20 if quick else 1000)
     rows += bench_memory([20, 40] if quick else [250, 1000, 4000])
+    if not args.no_integrations:
+        rows += bench_integrations(budget, repeats, quick)
     if not args.no_ppo:
         rows += bench_ppo(
             1 if quick else 16, 1 if quick else 2, 1 if quick else 3, 16 if quick else 128

@@ -189,7 +189,7 @@ class PoscTorchRLEnv(EnvBase):
     # --- conversions ----------------------------------------------------------------------------
 
     def _to_tensor(self, a: np.ndarray, dtype: torch.dtype = torch.float32) -> torch.Tensor:
-        t = torch.from_numpy(np.ascontiguousarray(a)).to(dtype)
+        t = torch.from_numpy(np.require(a, requirements=["C", "W"])).to(dtype)
         return t if self.device is None or self.device.type == "cpu" else t.to(self.device)
 
     def _output(
