@@ -44,6 +44,15 @@ def _matplotlib() -> Any:
 NEGATIVE = -1e-9
 
 
+def _negative(info: dict[str, Any]) -> bool:
+    """Whether an agent's infos report a state component below zero."""
+    v = info.get("positivity_violation")
+    if v is not None:
+        return bool(np.max(v) > -NEGATIVE)
+    x = info.get("x")
+    return x is not None and bool(np.min(x) < NEGATIVE)
+
+
 def agent_colors(n: int) -> Array:
     """One RGBA colour per agent: matplotlib's ``tab10`` cycle up to 10 agents, else viridis."""
     from matplotlib import colormaps
@@ -100,7 +109,7 @@ class Renderer:
             t = np.array([h[0] for h in history])
             y = np.array([[h[1][a]["y"][0] for a in names] for h in history])
             y0 = np.array([h[1][names[0]]["y0"][0] for h in history])
-            neg = np.array([[h[1][a]["x"].min() < NEGATIVE for a in names] for h in history])
+            neg = np.array([[_negative(h[1][a]) for a in names] for h in history])
             neg_now = neg[-1]
         self._draw_graph(graph, neg_now)
 

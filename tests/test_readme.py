@@ -14,20 +14,40 @@ def test_readme_has_examples():
 
 
 @pytest.mark.parametrize("k", range(len(BLOCKS)))
-def test_readme_example_runs(k, monkeypatch):
+def test_readme_example_runs(k, monkeypatch, tmp_path):
     code = BLOCKS[k]
     # Shorten the long loops of the examples; the code paths stay the same.
     code = code.replace("vector_env(1024, max_cycles=3000)", "vector_env(4, max_cycles=30)")
     code = code.replace("range(3000)", "range(30)")
+    code = code.replace(
+        'render_mode="rgb_array", dt=0.4, max_cycles=100',
+        'render_mode="rgb_array", dt=0.4, max_cycles=3',
+    )
+    # Run in a scratch folder (examples may write files); repository paths stay readable.
+    code = code.replace('"checkpoints/', '"' + str(README.parent / "checkpoints") + "/")
+    monkeypatch.chdir(tmp_path)
     exec(compile(code, f"README.md example {k}", "exec"), {"__name__": "readme"})
 
 
 def test_readme_shows_the_current_benchmark():
-    """The README's results block is results/benchmark.md as the default compare wrote it."""
+    """The README's results block is the committed results/benchmark.md (deterministic content:
+    the wall time of a run is in timing.json, not in benchmark.md)."""
     text = README.read_text(encoding="utf-8")
     block = text.split("<!-- results:start -->\n", 1)[1].split("\n<!-- results:end -->", 1)[0]
     results = (README.parent / "results" / "benchmark.md").read_text(encoding="utf-8")
     assert block.strip() == results.split("\n", 1)[1].strip()
+    assert "wall time:" not in results.lower()
+
+
+def test_readme_links_resolve_inside_the_clone():
+    """Every relative link and image of the README points at a file of the repository."""
+    text = README.read_text(encoding="utf-8")
+    targets = re.findall(r"\]\(([^)\s]+)\)", text)
+    local = [t.split("#")[0] for t in targets if not re.match(r"[a-z]+://|#|mailto:", t)]
+    assert local, "no relative links found"
+    missing = [t for t in local if not (README.parent / t).exists()]
+    assert not missing
+    assert "../" not in text
 
 
 def test_readme_performance_table_is_the_written_bench_report():
