@@ -25,8 +25,13 @@ from typing import Any
 import numpy as np
 import scipy.sparse
 import scipy.sparse.csgraph
-import scipy.sparse.linalg
 
+from .connectivity import (
+    DENSE_EIG_MAX,
+    Lambda2Certificate,
+    certify_lambda2,
+    laplacian_lambda2,
+)
 from .errors import InputTypeError, ValidationError
 from .validation import Array, as_vector, check_keys, check_positive_scalar, check_time_scale
 
@@ -134,9 +139,19 @@ class Graph:
         return np.bincount(e, minlength=self.n_agents).astype(float)
 
     def lambda2(self) -> float:
-        """Algebraic connectivity: the second smallest eigenvalue of the Laplacian
-        (:func:`laplacian_lambda2`; ``inf`` for one agent)."""
+        """Algebraic connectivity: the second smallest eigenvalue of the Laplacian, as computed
+        (:func:`~posc_env.connectivity.laplacian_lambda2`; ``inf`` for one agent). An estimate:
+        Lemma 1 uses the proven bound of :meth:`lambda2_certificate`."""
         return self._cached("lambda2", lambda: laplacian_lambda2(self._laplacian_operator()))
+
+    def lambda2_certificate(self) -> Lambda2Certificate:
+        """A proven lower bound on ``lambda_2`` (:func:`~posc_env.connectivity.certify_lambda2`:
+        the inertia of one sparse factorisation of ``L - sigma I``), built once; ``lower`` is
+        within a relative 1e-6 of :meth:`lambda2` (``inf`` for one agent)."""
+        return self._cached(
+            "lambda2_certificate",
+            lambda: certify_lambda2(self.sparse_laplacian(), self.lambda2()),
+        )
 
     def _laplacian_operator(self) -> Any:
         """Dense Laplacian up to ``DENSE_EIG_MAX`` nodes, CSR above."""
@@ -150,34 +165,6 @@ class Graph:
             self.sparse_adjacency(), directed=False
         )
         return [int(u) for u in np.flatnonzero(labels != labels[0])]
-
-
-#: Laplacians up to this many nodes get a dense eigenvalue solve (:func:`laplacian_lambda2`).
-DENSE_EIG_MAX = 300
-
-
-def laplacian_lambda2(L: Any) -> float:
-    """``lambda_2`` of a symmetric Laplacian, dense (N, N) array or scipy sparse.
-
-    Dense ``eigvalsh`` up to ``DENSE_EIG_MAX`` nodes; above, sparse shift-invert Lanczos
-    (``eigsh`` about ``sigma = -1``, where ``L + I`` is positive definite: N = 1000 takes
-    milliseconds). One node: ``inf`` (trivially connected, nothing to agree with; Lemma 1's
-    bound ``||A0|| / lambda_2 + 1`` is then 1).
-    """
-    N = L.shape[0]
-    if N < 2:
-        return math.inf
-    if N <= DENSE_EIG_MAX:
-        dense = L.toarray() if scipy.sparse.issparse(L) else np.asarray(L, dtype=float)
-        return float(np.linalg.eigvalsh(dense)[1])
-    vals = scipy.sparse.linalg.eigsh(
-        scipy.sparse.csc_matrix(L, dtype=float),
-        k=2,
-        sigma=-1.0,
-        which="LM",
-        return_eigenvectors=False,
-    )
-    return float(np.sort(vals)[1])
 
 
 def _is_sequence(v: Any) -> bool:
@@ -245,10 +232,11 @@ class PeriodicSchedule(Schedule):
 
     def _slot(self, t: float) -> int:
         """The largest k with ``k * period <= t + TIME_TOL`` (as a list of the products
-        ``k * period`` searched by bisection would give: the division may round either way)."""
+        ``k * period`` searched by bisection would give: the division may round either way);
+        -1 before time 0."""
         x, p = t + TIME_TOL, self.period
         if x < p:
-            return 0
+            return 0 if x >= 0 else -1
         k = math.floor(x / p)
         while (k + 1) * p <= x:
             k += 1
@@ -257,7 +245,7 @@ class PeriodicSchedule(Schedule):
         return k
 
     def graph_at(self, t: float) -> int:
-        return self.order[self._slot(t) % len(self.order)]
+        return self.order[max(self._slot(t), 0) % len(self.order)]
 
     def next_switch(self, t: float) -> float:
         return (self._slot(t) + 1) * self.period

@@ -138,9 +138,9 @@ class PositivityShieldWrapper(BaseParallelWrapper):
             return self.env.step(actions)  # raises the env's "finished episode" error
         # The env's own checks (missing agents, shapes, NaN: the same ValidationErrors); this
         # also gives the box-clipped inputs and which agents were clipped.
-        u = base._stack_actions(actions)
-        clipped = base._clipped.copy()
-        res = self.shield.project(base._x[:, None], u[:, None])
+        u = np.asarray(base._stack_actions(actions), dtype=np.float64).reshape(-1, 1)
+        clipped = segment_any(np.abs(u) > base.action_bound, base.engine.u_start)[:, 0]
+        res = self.shield.project(np.asarray(base._x, dtype=np.float64).reshape(-1, 1), u)
         s = base.engine.u_start
         safe = {a: res.u[s[i] : s[i + 1], 0] for i, a in enumerate(self.possible_agents)}
         obs, rewards, terms, truncs, infos = self.env.step(safe)
@@ -200,7 +200,8 @@ class PositivityShieldVectorEnv:
             a = np.asarray(actions, dtype=np.float64)
         except (TypeError, ValueError):
             return venv.step(actions)  # raises the env's error
-        if not venv._ready or a.shape != (E, N, D) or not np.isfinite(a).all():
+        ready = getattr(venv, "ready", getattr(venv, "_ready", False))
+        if not ready or a.shape != (E, N, D) or not np.isfinite(a).all():
             return venv.step(actions)  # raises the env's error
         flat = a.reshape(E, N * D)
         U = (flat[:, venv._u_cols] if venv._u_pad else flat).T
