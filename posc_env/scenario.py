@@ -157,6 +157,20 @@ class Scenario:
                 groups.append([i])
         return groups
 
+    def __repr__(self) -> str:
+        """The scenario in one line: agents, graphs, the switching rule, the disturbance."""
+        orders = ", ".join(f"{a.name} n={a.n}" for a in self.agents[:4])
+        more = f", ... ({self.n_agents} agents)" if self.n_agents > 4 else ""
+        try:
+            dist: Any = self.disturbance.spec()
+        except ValidationError:  # a user callable has no data form
+            dist = type(self.disturbance).__name__
+        return (
+            f"Scenario(name={self.name!r}, agents=[{orders}{more}], "
+            f"graphs={len(self.graphs)}, switching={self.switching.spec()}, "
+            f"disturbance={dist}, generator_gain={self.generator_gain:g}, gamma={self.gamma})"
+        )
+
     def replace(self, **changes: Any) -> Scenario:
         """A copy with some constructor arguments changed (re-checked)."""
         args = {

@@ -287,3 +287,12 @@ def test_w0_by_name_and_defaults():
     d["w0"].pop("agent_8")
     with pytest.raises(ValidationError, match=r"w0: no value for agent\(s\) \['agent_8'\]"):
         scenarios.from_dict(d)
+
+
+def test_scenario_repr_shows_the_switching_rule():
+    text = repr(scenarios.paper("abs_sin"))
+    assert "switching={'kind': 'periodic', 'period': 10.0, 'order': [0, 1]}" in text
+    assert "disturbance={'kind': 'abs_sin'" in text and "(8 agents)" in text
+    assert " object at 0x" not in text
+    callable_d = scenarios.paper().replace(disturbance=lambda t: [0.0])
+    assert "disturbance=CallableDisturbance" in repr(callable_d)
