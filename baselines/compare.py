@@ -161,7 +161,7 @@ def rl_entries(ckpt_root: Path, seeds: int, env: dict[str, Any]) -> list[Entry]:
                     "--retrain`"
                 )
             cfg = json.loads((folder / "config.json").read_text())
-            if cfg["env"] != env:
+            if not same_env(cfg["env"], env):
                 raise ValidationError(
                     f"checkpoint {folder} was trained on env {cfg['env']}; the benchmark "
                     f"evaluates on {env}"
@@ -173,6 +173,24 @@ def rl_entries(ckpt_root: Path, seeds: int, env: dict[str, Any]) -> list[Entry]:
         label = f"{algo.upper()} + shield (shared, {len(e.build)} seeds)"
         out.append(Entry(f"{algo}_shield", label, "rl", e.build, shield=True))
     return out
+
+
+def same_env(trained: dict[str, Any], bench: dict[str, Any]) -> bool:
+    """Whether a checkpoint's env config is the benchmark's: the same keyword arguments, and the
+    same scenario (by name, or by the content of the scenario files they name)."""
+    if {k: v for k, v in trained.items() if k != "scenario"} != {
+        k: v for k, v in bench.items() if k != "scenario"
+    }:
+        return False
+    a, b = trained.get("scenario"), bench.get("scenario")
+    if a == b or "paper" in (a, b):
+        return a == b
+    from posc_env.scenarios import to_dict
+
+    try:
+        return to_dict(configs.scenario(a)) == to_dict(configs.scenario(b))
+    except ValidationError:
+        return False
 
 
 def all_entries(
@@ -214,7 +232,8 @@ def train_all(
         for s in range(seeds):
             folder = (root / f"{algo}_s{s}").resolve()
             cmd = [sys.executable, "-m", f"train.{algo}", "--seed", str(s)]
-            cmd += ["--save-dir", str(folder), "--scenario", scenario]
+            spec = scenario if scenario == "paper" else str(Path(scenario).resolve())
+            cmd += ["--save-dir", str(folder), "--scenario", spec]
             cmd += ["--progress-bar", str(progress and not quick).lower()]
             if quick:
                 cmd += [*QUICK_TRAIN[algo], "--tensorboard", "false"]

@@ -164,3 +164,17 @@ def test_median_column_is_the_median_episode():
         assert row["ise_median"] == 3.0 and row["ise"] > 1e29
     md = compare.markdown_tables(rows, gamma=4.0)
     assert md.count("median ∫‖e‖² dt") == 2 and "| 3 |" in md
+
+
+def test_same_env_compares_scenario_files_by_content(tmp_path):
+    from posc_env import io, scenarios
+
+    bench = compare.env_config()
+    assert compare.same_env(dict(bench), bench)
+    assert not compare.same_env({**bench, "dt": 0.5}, bench)
+    sc = scenarios.random(3, seed=2)
+    a, b = io.save(sc, tmp_path / "a.yaml"), io.save(sc, tmp_path / "b.json")
+    assert compare.same_env(compare.env_config(str(a)), compare.env_config(str(b)))
+    assert not compare.same_env(compare.env_config(str(a)), bench)
+    other = io.save(scenarios.random(3, seed=3), tmp_path / "c.yaml")
+    assert not compare.same_env(compare.env_config(str(a)), compare.env_config(str(other)))
