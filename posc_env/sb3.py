@@ -763,7 +763,10 @@ def _zip_data(zip_path: Path, algo: str) -> dict[str, Any]:
             names = archive.namelist()
             for member in ("data", "policy.pth"):
                 if member not in names:
-                    raise ValidationError(f"{zip_path}: the archive has no {member!r} member")
+                    raise ValidationError(
+                        f"{zip_path}: the archive has no {member!r} member (the file is truncated "
+                        "or not an SB3 model)"
+                    )
             bad = archive.testzip()
             if bad is not None:
                 raise ValidationError(f"{zip_path}: member {bad!r} is corrupted (CRC mismatch)")
