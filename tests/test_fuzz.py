@@ -296,6 +296,109 @@ def test_from_dict_numeric_matrices(path, value):
             _expect_value_error(env.reset, seed=0)
 
 
+# --- the contract for scenario dicts -------------------------------------------------------------
+#
+# Any scenario dict is either accepted -- and then the env built on it resets and steps with
+# every observation and reward finite -- or rejected with the project's error (a ValidationError,
+# i.e. a ValueError; InputTypeError, also a TypeError, for a value of the wrong type) whose
+# message names the field. Nothing else: no raw numpy/Python exception, no numpy warning (a NaN
+# made silently), no example past the deadline. ``CONTRACT_COUNTS`` tallies the outcomes.
+
+from posc_env.errors import ValidationError  # noqa: E402
+
+CONTRACT_COUNTS = {"tried": 0, "accepted": 0, "rejected": 0}
+FIELD_WORDS = (
+    *scenarios._TOP_FIELDS,
+    "A0",
+    "C0",
+    "agent_",
+    "agents",
+    "graph",
+    "dt",  # the env's own check of the sampling period against the model's time scales
+)
+
+hostile_numbers = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.integers(-(10**400), 10**400),
+    st.sampled_from(
+        [10**400, -(10**400), "1", "0.5", "07", True, False, None, 1e-300, 1e300, -1e40, 2**63]
+    ),
+)
+hostile = st.recursive(
+    st.one_of(hostile_numbers, st.text(max_size=3)),
+    lambda c: st.one_of(
+        st.lists(c, max_size=3),
+        st.dictionaries(
+            st.sampled_from(
+                ["kind", "period", "times", "graphs", "A0", "C0", "c0", "DD", "level", "width"]
+            ),
+            c,
+            max_size=3,
+        ),
+    ),
+    max_leaves=6,
+)
+hostile_specs = st.sampled_from(
+    [
+        {"kind": "explicit", "times": [0.0, float("nan")], "graphs": [0, 1]},
+        {"kind": "pulse", "intervals": [[0, 10**400]]},
+        {"kind": "random", "min_dwell": "1"},
+        {"kind": "periodic", "period": True},
+        {"kind": "noise", "seed": 2.0},
+        {"kind": "step", "value": "1"},
+        {"A0": [[0.01, 0.01], [0, 0]], "c0": [[1, 1]]},
+    ]
+)
+
+
+def _contract(spec):
+    CONTRACT_COUNTS["tried"] += 1
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        try:
+            sc = scenarios.from_dict(spec)
+            env = posc_env.parallel_env(scenario=sc, dt=0.4, max_cycles=3)
+            obs, _ = env.reset(seed=0)
+            assert all(np.isfinite(o).all() for o in obs.values()), "non-finite reset obs"
+            while env.agents:
+                obs, rew, _, _, _ = env.step(
+                    {a: np.zeros(env.action_space(a).shape) for a in env.agents}
+                )
+                assert all(np.isfinite(o).all() for o in obs.values()), "non-finite obs"
+                assert all(math.isfinite(r) for r in rew.values()), "non-finite reward"
+        except ValidationError as exc:
+            msg = str(exc)
+            assert type(exc).__module__.startswith("posc_env"), msg
+            assert any(w in msg for w in FIELD_WORDS), f"no field named in: {msg}"
+            CONTRACT_COUNTS["rejected"] += 1
+            return
+    CONTRACT_COUNTS["accepted"] += 1
+
+
+@FAST
+@given(
+    muts=st.lists(
+        st.tuples(st.sampled_from(PATHS), st.one_of(hostile, hostile_specs, st.just(_DELETE))),
+        min_size=1,
+        max_size=3,
+    )
+)
+@example(
+    muts=[(("switching",), {"kind": "explicit", "times": [0, float("nan")], "graphs": [0, 1]})]
+)
+@example(muts=[(("agents", 0, "A", 0, 0), -1e40)])
+@example(muts=[(("x0_range",), "07")])
+@example(muts=[(("generator_gain",), 10**400)])
+def test_any_scenario_dict_is_accepted_finite_or_rejected_naming_the_field(muts):
+    spec = BASE_SPEC
+    for path, value in muts:
+        try:
+            spec = _mutate(spec, path, value)
+        except (KeyError, IndexError, TypeError):
+            pass  # an earlier mutation removed this path
+    _contract(spec)
+
+
 # --- regression tests for the defects the fuzzers found ----------------------------------------
 
 
