@@ -516,7 +516,7 @@ def bench_integrations(budget: float, repeats: int, quick: bool) -> list[dict[st
             rate = float(m["learner_agent_steps_per_s"])
             rows.append(
                 (
-                    f"RLlib PPO learner ({m['env_runners']} runner run), 2000x8 batch, 1 epoch",
+                    f"RLlib PPO learner ({m['env_runners']} runner run), 2000x8 batch, 10 ep",
                     {"median": rate, "min": rate, "max": rate, "repeats": 1},
                 )
             )
