@@ -33,22 +33,61 @@ Agents.
 Graphs.
     A random spanning tree (each node joins a random earlier one, in a random order) plus
     ``extra_edges * N`` random extra edges: connected (Assumption 2), O(N) to build.
-    Periodic switching through all graphs; ``generator_gain`` is Lemma 1's bound times
-    ``mu_factor``.
+    Periodic switching through all graphs.
+Generator gain (what is proven).
+    ``generator_gain = mu_factor * ||A_0||_2 / lambda + 1`` with ``lambda`` the smallest
+    *proven lower bound* on ``lambda_2`` over the graphs
+    (:func:`posc_env.control.generator.lemma1_bound` on the graphs: the inertia certificate of
+    :mod:`posc_env.connectivity`, one sparse factorisation per graph, rounding errors bounded),
+    so Lemma 1's condition ``mu >= ||A_0||_2 / lambda_2 + 1`` holds with the true ``lambda_2`` of
+    every graph, by proof, not by estimate. The bound is within a relative 1e-6 of the computed
+    ``lambda_2``.
+Bounded work.
+    Every argument is checked, by type and range, before anything is built: the work and memory
+    are at most linear in ``n_agents * max(orders)^2`` and ``n_agents * (1 + extra_edges) *
+    n_graphs``, apart from the certificate's factorisation, whose fill grows about like N^2 for
+    these graphs (0.2 s and 20 MB a graph at N = 10,000), hence ``MAX_AGENTS``.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
-from .control.generator import algebraic_connectivity, lemma1_bound
-from .errors import ValidationError
+from .control.generator import lemma1_bound
+from .disturbance import make_disturbance
+from .errors import InputTypeError, ValidationError
 from .scenario import Scenario
 from .systems import Agent, Pattern
 from .topology import Graph
-from .validation import Array
+from .validation import (
+    Array,
+    check_integer,
+    check_positive_scalar,
+    check_real_scalar,
+    check_time_scale,
+)
+
+#: Most agents :func:`random_scenario` builds (the lambda_2 certificate's factorisation of these
+#: expander-like graphs fills about N^2 / 6000 entries: 70 MB and several seconds at 20,000).
+MAX_AGENTS = 20_000
+#: Largest agent order, input, output and disturbance size, and pattern order.
+MAX_SIZE = 32
+#: Most entries in ``orders`` and ``inputs``.
+MAX_CHOICES = 64
+#: Most graphs in the switching set.
+MAX_GRAPHS = 32
+#: Most extra random edges per agent.
+MAX_EXTRA_EDGES = 32.0
+#: Largest pattern growth rate (1/s): e^{10 t} leaves float range within a minute.
+MAX_GROWTH = 10.0
+#: Largest ``mu_factor``: the generator's stiffness, hence the cost of every simulated step,
+#: grows with ``mu``.
+MAX_MU_FACTOR = 1000.0
+
+_WHERE = "random_scenario"
 
 
 def random_scenario(
@@ -67,7 +106,7 @@ def random_scenario(
     period: float = 10.0,
     mu_factor: float = 1.2,
     gamma: float | None = 10.0,
-    disturbance: str = "abs_sin",
+    disturbance: Any = "abs_sin",
     name: str | None = None,
 ) -> Scenario:
     """A random heterogeneous scenario for which the paper's design is feasible.
@@ -75,36 +114,38 @@ def random_scenario(
     Parameters
     ----------
     n_agents : int
-        Number of agents N (>= 1).
+        Number of agents N, in ``1..MAX_AGENTS``.
     seed : int, optional
-        Seed of the only random generator used.
+        Seed (a nonnegative integer) of the only random generator used.
     orders : sequence of int
-        Agent orders ``n_i`` to draw from (each >= ``l``).
+        Agent orders ``n_i`` to draw from (each in ``1..MAX_SIZE``, at most ``MAX_CHOICES``).
     inputs : sequence of int
-        Input sizes ``m_i`` to draw from; sizes below ``l`` or above the order are skipped.
+        Input sizes ``m_i`` to draw from (the same ranges); sizes below ``l`` or above the order
+        are skipped.
     l : int
-        Output size (common to all agents and the pattern).
+        Output size (common to all agents and the pattern), in ``1..MAX_SIZE``.
     q : int
-        Disturbance size.
+        Disturbance size, in ``1..MAX_SIZE``.
     n_types : int, optional
-        Number of distinct agent dynamics (the design runs once per type); default
+        Number of distinct agent dynamics (the design runs once per type), in ``1..N``; default
         ``min(N, len(orders) * len(inputs))``. Type ``k`` has order ``orders[k % len(orders)]``.
     n_graphs : int
-        Size of the switching set.
+        Size of the switching set, in ``1..MAX_GRAPHS``.
     n0 : int
-        Pattern order.
+        Pattern order, in ``1..MAX_SIZE``.
     growth : float
-        Largest growth rate of the pattern (eigenvalues of ``A_0`` lie in ``[0, growth]``).
+        Largest growth rate of the pattern (eigenvalues of ``A_0`` lie in ``[0, growth]``),
+        in ``[0, MAX_GROWTH]``.
     extra_edges : float
-        Extra random edges per agent beyond the spanning tree.
+        Extra random edges per agent beyond the spanning tree, in ``[0, MAX_EXTRA_EDGES]``.
     period : float
-        Dwell time of the periodic switching.
+        Dwell time of the periodic switching (at least ``MIN_TIME_SCALE``).
     mu_factor : float
-        ``generator_gain = mu_factor *`` Lemma 1's bound (>= 1).
+        ``generator_gain = mu_factor *`` Lemma 1's proven bound, in ``[1, MAX_MU_FACTOR]``.
     gamma : float or None
-        Performance level stored in the scenario.
+        Performance level stored in the scenario (> 0).
     disturbance : str or spec
-        Default disturbance of the scenario.
+        Default disturbance of the scenario (as :class:`~posc_env.Scenario` takes it).
     name : str, optional
         Default ``"random-N<N>-seed<seed>"``.
 
@@ -116,27 +157,36 @@ def random_scenario(
     Raises
     ------
     ValidationError
-        On impossible sizes (no input size ``>= l`` fits an order, ``l`` above every order, ...).
+        Before any work, for an argument out of range (naming it) or impossible sizes (no
+        input size ``>= l`` fits an order, ``l`` above every order, ...).
+    InputTypeError
+        For an argument of the wrong type (a float or bool where an integer goes, a string
+        where a number goes, ...).
     """
-    if isinstance(n_agents, bool) or not isinstance(n_agents, (int, np.integer)) or n_agents < 1:
-        raise ValidationError(f"n_agents must be a positive integer; found {n_agents!r}")
-    for label, v in (("l", l), ("q", q), ("n0", n0), ("n_graphs", n_graphs)):
-        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-            raise ValidationError(f"{label} must be a positive integer; found {v!r}")
-    if mu_factor < 1:
-        raise ValidationError(f"mu_factor must be >= 1 (Lemma 1); found {mu_factor!r}")
+    orders_t, inputs_t, k_types = _check_arguments(
+        n_agents,
+        seed,
+        orders,
+        inputs,
+        l,
+        q,
+        n_types,
+        n_graphs,
+        n0,
+        growth,
+        extra_edges,
+        period,
+        mu_factor,
+        gamma,
+        name,
+    )
+    make_disturbance(disturbance, q)  # refused here, before the work, if malformed
     rng = np.random.default_rng(seed)
-    combos = [(n, m) for m in inputs for n in orders if l <= m <= n]
-    if not combos:
-        raise ValidationError(
-            f"no (order, inputs) pair with l = {l} <= inputs <= order among orders "
-            f"{tuple(orders)} and inputs {tuple(inputs)}"
-        )
+    combos = [(n, m) for m in inputs_t for n in orders_t if l <= m <= n]
     # order cycles fastest, so the first types cover every order
-    combos.sort(key=lambda nm: (inputs.index(nm[1]), orders.index(nm[0])))
-    k_types = min(n_agents, len(combos)) if n_types is None else int(n_types)
-    if k_types < 1 or k_types > n_agents:
-        raise ValidationError(f"n_types must be in 1..{n_agents}; found {n_types!r}")
+    combos.sort(key=lambda nm: (inputs_t.index(nm[1]), orders_t.index(nm[0])))
+    if k_types is None:
+        k_types = min(n_agents, len(combos))
 
     lam, V, A0 = _pattern(n0, growth, rng)
     Gamma = rng.uniform(0.2, 1.0, (l, n0)) * (rng.random((l, n0)) < 0.8)
@@ -151,11 +201,8 @@ def random_scenario(
     agents = [Agent(f"agent_{i + 1}", *types[t]) for i, t in enumerate(assign)]
 
     graphs = [_random_graph(n_agents, extra_edges, rng, f"graphs[{p}]") for p in range(n_graphs)]
-    if n_agents == 1:
-        mu = 1.0
-    else:
-        bound = lemma1_bound(A0, lambdas=[algebraic_connectivity(g) for g in graphs])
-        mu = float(mu_factor * bound)
+    # Lemma 1 on the graphs' proven lower bounds on lambda_2 (module docstring)
+    mu = 1.0 if n_agents == 1 else float(mu_factor * lemma1_bound(A0, graphs))
     w0 = rng.uniform(0.0, 5.0, (n_agents, n0))
     return Scenario(
         agents,
@@ -167,6 +214,89 @@ def random_scenario(
         w0=w0,
         gamma=gamma,
         name=name or f"random-N{n_agents}-seed{seed}",
+    )
+
+
+def _check_arguments(
+    n_agents: Any,
+    seed: Any,
+    orders: Any,
+    inputs: Any,
+    l: Any,
+    q: Any,
+    n_types: Any,
+    n_graphs: Any,
+    n0: Any,
+    growth: Any,
+    extra_edges: Any,
+    period: Any,
+    mu_factor: Any,
+    gamma: Any,
+    name: Any,
+) -> tuple[tuple[int, ...], tuple[int, ...], int | None]:
+    """Every argument of :func:`random_scenario` by type and range; returns ``orders`` and
+    ``inputs`` as tuples of int and ``n_types`` (None for the default)."""
+    w = _WHERE
+    N = _bounded_int(n_agents, "n_agents", 1, MAX_AGENTS, "the most agents it builds")
+    if seed is not None:
+        check_integer(seed, "seed", w, minimum=0)
+    sizes = {}
+    for label, v in (("l", l), ("q", q), ("n0", n0)):
+        sizes[label] = _bounded_int(v, label, 1, MAX_SIZE, "the largest size it builds")
+    orders_t = _int_choices(orders, "orders")
+    inputs_t = _int_choices(inputs, "inputs")
+    _bounded_int(n_graphs, "n_graphs", 1, MAX_GRAPHS, "the most graphs it builds")
+    k_types = None
+    if n_types is not None:
+        k_types = check_integer(n_types, "n_types", w)
+        if not 1 <= k_types <= N:
+            raise ValidationError(f"{w}: n_types must be in 1..{N}; found {k_types}")
+    _bounded_real(growth, "growth", 0.0, MAX_GROWTH)
+    _bounded_real(extra_edges, "extra_edges", 0.0, MAX_EXTRA_EDGES)
+    _bounded_real(mu_factor, "mu_factor", 1.0, MAX_MU_FACTOR, "(Lemma 1 needs mu_factor >= 1)")
+    check_time_scale(period, "period", w)
+    if gamma is not None:
+        check_positive_scalar(gamma, "gamma", w)
+    if name is not None and not isinstance(name, str):
+        raise InputTypeError(f"{w}: name must be a string or None; found {name!r}")
+    lv = sizes["l"]
+    if not any(lv <= m <= n for m in inputs_t for n in orders_t):
+        raise ValidationError(
+            f"{w}: no (order, inputs) pair with l = {lv} <= inputs <= order among orders "
+            f"{orders_t} and inputs {inputs_t}"
+        )
+    return orders_t, inputs_t, k_types
+
+
+def _bounded_int(value: Any, label: str, lo: int, hi: int, why: str) -> int:
+    v = check_integer(value, label, _WHERE, minimum=lo)
+    if v > hi:
+        raise ValidationError(f"{_WHERE}: {label} = {v} is above {hi}, {why}")
+    return v
+
+
+def _bounded_real(value: Any, label: str, lo: float, hi: float, why: str = "") -> float:
+    v = check_real_scalar(value, label, _WHERE)
+    if not lo <= v <= hi:
+        note = f" {why}" if why else ""
+        raise ValidationError(f"{_WHERE}: {label} must be in [{lo:g}, {hi:g}]; found {v:g}{note}")
+    return v
+
+
+def _int_choices(value: Any, label: str) -> tuple[int, ...]:
+    """A non-empty list, tuple or 1-D array of sizes in ``1..MAX_SIZE``."""
+    ok = isinstance(value, (list, tuple)) or (isinstance(value, np.ndarray) and value.ndim == 1)
+    if not ok:
+        raise InputTypeError(
+            f"{_WHERE}: {label} must be a list of positive integers; found {value!r}"
+        )
+    if not 1 <= len(value) <= MAX_CHOICES:
+        raise ValidationError(
+            f"{_WHERE}: {label} must hold 1..{MAX_CHOICES} sizes; found {len(value)}"
+        )
+    return tuple(
+        _bounded_int(v, f"{label}[{k}]", 1, MAX_SIZE, "the largest size it builds")
+        for k, v in enumerate(value)
     )
 
 

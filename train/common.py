@@ -188,7 +188,7 @@ def save_run(
         "run_name": run,
         **provenance(args, algo, argv, int(model.num_timesteps), wall_time),
         "files": files,
-        "layout": layout_record(posc_env.parallel_env(**env_kwargs(args))),
+        "layout": layout_record(posc_env.parallel_env(**configs.resolve(env_kwargs(args)))),
     }
     (save_dir / "config.json").write_text(json.dumps(config, indent=2) + "\n")
     return config
@@ -324,7 +324,7 @@ def train_independent(
         norm = ObsNormalizer.from_vecnormalize(venvs[a]) if args.normalize else None
         files.update(save_checkpoint_part(save_dir / a, models[a], norm, prefix=f"{a}/"))
         total += int(models[a].num_timesteps)
-    env = posc_env.parallel_env(**env_kwargs(args))
+    env = posc_env.parallel_env(**kwargs)
     config = {
         "algo": algo,
         "mode": "independent",

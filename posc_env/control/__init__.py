@@ -26,7 +26,12 @@ from ..scenario import Scenario
 from ..validation import check_choice, check_positive_scalar
 from .assumptions import AssumptionReport, check_assumptions
 from .gains import AgentGains, Certificate, Design
-from .generator import algebraic_connectivity, check_generator_gain, lemma1_bound
+from .generator import (
+    algebraic_connectivity,
+    check_generator_gain,
+    lambda2_lower_bound,
+    lemma1_bound,
+)
 from .regulator import solve_regulator
 from .synthesis import (
     MARGIN,
@@ -58,6 +63,7 @@ __all__ = [
     "design",
     "diagonal_lmi",
     "frequency_sweep_gain",
+    "lambda2_lower_bound",
     "lemma1_bound",
     "max_sampling_period",
     "paper_design",
@@ -104,6 +110,7 @@ def design(
     Design
         ``source="designed"``, ``mu = scenario.generator_gain``; agents of one type share one
         design (:meth:`Scenario.agent_types`). ``info`` holds ``lambda2`` (per graph),
+        ``lambda2_lower`` (proven lower bounds, what ``lemma1_bound`` is computed from),
         ``lemma1_bound``, ``types`` (agent names per type), ``theorem``, ``l2_gain`` (per type,
         by first agent), ``solve_time_s``.
 
@@ -120,7 +127,7 @@ def design(
     q_max = check_positive_scalar(q_max, "q_max")
     report = check_assumptions(scenario)
     bound = check_generator_gain(
-        scenario.generator_gain, scenario.pattern.A0, lambdas=report.lambda2
+        scenario.generator_gain, scenario.pattern.A0, lambdas=report.lambda2_lower
     )
     per_type: list[AgentGains] = []
     for group, (X, U) in zip(report.types, report.regulator, strict=True):
@@ -173,7 +180,7 @@ def paper_design(scenario: Scenario, feedback: str = "output") -> Design:
     gam = scenario.gamma
     report = check_assumptions(scenario)
     bound = check_generator_gain(
-        scenario.generator_gain, scenario.pattern.A0, lambdas=report.lambda2
+        scenario.generator_gain, scenario.pattern.A0, lambdas=report.lambda2_lower
     )
     pub = {k: published_for(scenario, k) for k in ("X", "U", "K1", "K2", "K3")}
     theorem = ("Theorem 2" if fb == "output" else "Theorem 1") if gam else "Corollary 1"
@@ -232,6 +239,7 @@ def _build(
     names = scenario.agent_names
     info = {
         "lambda2": list(report.lambda2),
+        "lambda2_lower": list(report.lambda2_lower),
         "lemma1_bound": bound,
         "types": [[names[i] for i in group] for group in report.types],
         "theorem": theorem,

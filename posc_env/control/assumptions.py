@@ -1,7 +1,10 @@
 """Assumptions 1-3 of the paper, checked on a whole scenario.
 
 - Assumption 1: ``A_0`` Metzler with no eigenvalue of negative real part.
-- Assumption 2: every graph of the switching set connected (``lambda_2(L_p) > 0``).
+- Assumption 2: every graph of the switching set connected (``lambda_2(L_p) > 0``), *proven*:
+  each graph gets a proven lower bound on ``lambda_2`` (:func:`~.generator.lambda2_lower_bound`,
+  the inertia certificate of :mod:`posc_env.connectivity`), which is also what Lemma 1's bound
+  on ``mu`` uses in :func:`posc_env.control.design`.
 - Assumption 3: the regulator equations of every agent have a solution ``X_i >= 0``,
   ``U_i >= 0`` (solved once per agent type).
 
@@ -20,7 +23,7 @@ from ..errors import DesignError
 from ..scenario import Scenario
 from ..systems import EIG_TOL, Pattern
 from ..validation import Array
-from .generator import algebraic_connectivity
+from .generator import algebraic_connectivity, lambda2_lower_bound
 from .regulator import solve_regulator
 
 #: ``lambda_2`` at or below this counts as a disconnected graph.
@@ -34,16 +37,20 @@ class AssumptionReport:
     Attributes
     ----------
     lambda2 : tuple of float
-        ``lambda_2(L_p)`` of each graph, in order.
+        ``lambda_2(L_p)`` of each graph, in order, as computed (an estimate).
     types : tuple of tuple of int
         Agent indices with identical dynamics (:meth:`Scenario.agent_types`).
     regulator : tuple of (X, U)
         One nonnegative regulator solution per type: X (n, n0), U (m, n0).
+    lambda2_lower : tuple of float
+        Proven lower bounds on ``lambda_2(L_p)`` (within a relative 1e-6 of ``lambda2``): the
+        values Lemma 1's bound is computed from.
     """
 
     lambda2: tuple[float, ...]
     types: tuple[tuple[int, ...], ...]
     regulator: tuple[tuple[Array, Array], ...]
+    lambda2_lower: tuple[float, ...] = ()
 
 
 def check_pattern(pattern: Pattern) -> None:
@@ -66,8 +73,16 @@ def check_pattern(pattern: Pattern) -> None:
 
 
 def check_graphs(scenario: Scenario) -> tuple[float, ...]:
-    """Assumption 2; returns ``lambda_2`` of each graph."""
-    lams = []
+    """Assumption 2, proven; returns the proven lower bound on ``lambda_2`` of each graph.
+
+    Raises
+    ------
+    DesignError
+        ``"graphs[p]: Assumption 2 fails: the graph is not connected ..."`` when the computed
+        ``lambda_2`` is at most ``CONNECTIVITY_TOL``; ``"graphs[p]: no proven lower bound on
+        lambda_2 ..."`` when it is above but the certificate could not prove a positive bound.
+    """
+    lows = []
     for p, g in enumerate(scenario.graphs):
         lam = algebraic_connectivity(g)
         if lam <= CONNECTIVITY_TOL:
@@ -75,8 +90,15 @@ def check_graphs(scenario: Scenario) -> tuple[float, ...]:
                 f"graphs[{p}]: Assumption 2 fails: the graph is not connected "
                 f"(lambda_2 = {lam:.3g})"
             )
-        lams.append(lam)
-    return tuple(lams)
+        low = lambda2_lower_bound(g)
+        if not low > 0:
+            raise DesignError(
+                f"graphs[{p}]: no proven lower bound on lambda_2 (computed lambda_2 = "
+                f"{lam:.3g}; the inertia certificate failed at every shift), so neither "
+                "Assumption 2 nor Lemma 1's bound is proven"
+            )
+        lows.append(low)
+    return tuple(lows)
 
 
 def check_assumptions(scenario: Scenario) -> AssumptionReport:
@@ -98,7 +120,8 @@ def check_assumptions(scenario: Scenario) -> AssumptionReport:
         (Assumption 3), for the first agent of the offending type.
     """
     check_pattern(scenario.pattern)
-    lams = check_graphs(scenario)
+    lows = check_graphs(scenario)
+    lams = tuple(algebraic_connectivity(g) for g in scenario.graphs)
     types = tuple(tuple(g) for g in scenario.agent_types())
     reg = tuple(solve_regulator(scenario.agents[g[0]], scenario.pattern) for g in types)
-    return AssumptionReport(lambda2=lams, types=types, regulator=reg)
+    return AssumptionReport(lambda2=lams, types=types, regulator=reg, lambda2_lower=lows)
