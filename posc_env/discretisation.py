@@ -33,7 +33,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import expm
 
-from .errors import DiscretisationError, ValidationError
+from .errors import DiscretisationError
 from .validation import Array
 
 __all__ = [
@@ -68,12 +68,20 @@ ROUNDOFF = 1e-12
 QUAD_NODES = 4
 
 
-def clip_roundoff(M: Array, what: str) -> Array:
-    """Zero negative round-off in a matrix that is nonnegative in exact arithmetic."""
+def clip_roundoff(M: Array, what: str, h: float | None = None, where: str = "") -> Array:
+    """Zero negative round-off in a matrix that is nonnegative in exact arithmetic.
+
+    A larger negative entry means the exponential was computed inaccurately (matrices too badly
+    scaled for the period ``h``): a :class:`DiscretisationError` naming ``where`` and ``h``.
+    """
     scale = max(1.0, float(np.abs(M).max(initial=0.0)))
     low = float(M.min(initial=0.0))
     if low < -ROUNDOFF * scale:
-        raise ValidationError(f"{what}: entry {low:g} is negative beyond round-off")
+        period = f" over the sampling period h = {h:g} s" if h is not None else ""
+        raise DiscretisationError(
+            f"{_prefix(where)}{what}{period}: entry {low:g} is negative beyond round-off (the "
+            "matrix exponential is inaccurate: the matrices are too badly scaled for this period)"
+        )
     return np.where(M < 0, 0.0, M)
 
 
@@ -106,7 +114,7 @@ def zoh(A: Array, B: Array, h: float, where: str = "") -> tuple[Array, Array]:
     M[:n, :n] = A
     M[:n, n:] = B
     E = check_exponential(_expm(M * h), "the zero-order hold (e^{A h}, Bd)", h, where)
-    return clip_roundoff(E[:n, :n], "e^{Ah}"), clip_roundoff(E[:n, n:], "Bd")
+    return clip_roundoff(E[:n, :n], "e^{A h}", h, where), clip_roundoff(E[:n, n:], "Bd", h, where)
 
 
 def disturbance_kernels(
@@ -130,7 +138,7 @@ def disturbance_kernels(
     # c = -sin, o(0)=I gives the constant.
     Jc = E[:n, c:s]
     Js = -E[:n, s:o]
-    J0 = clip_roundoff(E[:n, o:], "∫e^{As}ds D")
+    J0 = clip_roundoff(E[:n, o:], "∫e^{As}ds D", h, where)
     return J0, Jc, Js
 
 
@@ -154,7 +162,7 @@ def quadrature_kernels(
     wk = 0.5 * h * w
     mats = np.stack(
         [
-            clip_roundoff(_expm(A * (h - sk)), "e^{Ah}") @ D * wkk
+            clip_roundoff(_expm(A * (h - sk)), "e^{A s}", h, where) @ D * wkk
             for sk, wkk in zip(s, wk, strict=True)
         ]
     )
@@ -177,7 +185,7 @@ def consensus_exponential(
     lam, V = np.linalg.eigh(laplacian) if eig is None else eig
     with np.errstate(over="ignore", invalid="ignore"):
         E = (V * np.exp(-mu * h * lam)) @ V.T
-    return clip_roundoff(check_exponential(E, "e^{-mu L h}", h, where), "e^{-mu L h}")
+    return clip_roundoff(check_exponential(E, "e^{-mu L h}", h, where), "e^{-mu L h}", h, where)
 
 
 def _expm(M: Array) -> Array:

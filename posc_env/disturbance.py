@@ -336,16 +336,19 @@ class Noise(Disturbance):
         self.hold = check_time_scale(hold, "hold", where)
         self.seed = check_integer(seed, "seed", where, minimum=0)
         self._rng = np.random.default_rng(self.seed)
-        self._values = np.empty((0, q))
+        self._blocks: list[
+            Array
+        ] = []  # block b holds hold intervals b * BLOCK ... (b+1) * BLOCK - 1
         self._zero = np.zeros(q)
 
     def _value(self, k: int) -> Array:
         if k < 0:
             return self._zero
-        while k >= len(self._values):
+        b = k // self.BLOCK
+        while b >= len(self._blocks):  # linear in the intervals reached (no re-concatenation)
             block = self._rng.uniform(0.0, 1.0, size=(self.BLOCK, self.q)) * self.bound
-            self._values = np.concatenate([self._values, block])
-        return self._values[k]
+            self._blocks.append(block)
+        return self._blocks[b][k % self.BLOCK]
 
     @property
     def time_scale(self) -> float:
@@ -414,7 +417,7 @@ def make_disturbance(spec: Any, q: int, where: str = "disturbance") -> Disturban
     if callable(spec) and not isinstance(spec, dict):
         return CallableDisturbance(q, spec, where)
     if not isinstance(spec, dict):
-        raise ValidationError(
+        raise InputTypeError(
             f"{where} must be 'none', 'abs_sin', 'step', 'pulse', 'noise', a mapping with a "
             f"'kind', or a callable; found {spec!r}"
         )

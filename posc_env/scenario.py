@@ -88,9 +88,9 @@ class Scenario:
         agents = tuple(agents)
         for k, a in enumerate(agents):
             if not isinstance(a, Agent):
-                raise ValidationError(f"agents[{k}] must be an Agent; found {type(a).__name__}")
+                raise InputTypeError(f"agents[{k}] must be an Agent; found {type(a).__name__}")
         if not isinstance(pattern, Pattern):
-            raise ValidationError(f"pattern must be a Pattern; found {type(pattern).__name__}")
+            raise InputTypeError(f"pattern must be a Pattern; found {type(pattern).__name__}")
         check_agents(agents, pattern)
         n_agents = len(agents)
         names = [a.name for a in agents]

@@ -401,7 +401,7 @@ def switching_from_spec(spec: Any, n_graphs: int, where: str = "switching") -> S
     if isinstance(spec, Switching):
         return spec
     if not isinstance(spec, dict):
-        raise ValidationError(f"{where} must be a mapping with a 'kind'; found {spec!r}")
+        raise InputTypeError(f"{where} must be a mapping with a 'kind'; found {spec!r}")
     kind = spec.get("kind")
     keys = {
         "periodic": {"kind", "period", "order"},
