@@ -17,10 +17,12 @@ Measures, each as the median of several timed repeats (the spread is reported to
   (the paper for N = 8, :func:`posc_env.random_scenario.random_scenario` otherwise), with
   random actions (pre-sampled pool) and with the batched reference controller in the loop.
 - ``design``: seconds to generate a random scenario and to design its controller, N in
-  {8 (the paper), 100, 1000}; and the N = 1000 pipeline (scenario + design + a 1000-step
-  closed-loop rollout of one copy).
+  {8 (the paper), 100, 1000}; and the pipeline (scenario + design + a 1000-step closed-loop
+  rollout of one copy with the batched reference policy) at N = 1000 and N = 10,000, with the
+  cost ratio of the two (issue 15: within 15x; ``--quick``: N = 50 and 500, 20 steps).
 - ``memory``: peak traced memory per agent of generating a random scenario and building,
-  resetting and stepping (10 steps) a one-copy vector_env on it, N in {250, 1000, 4000}.
+  resetting and stepping (10 steps) a one-copy vector_env on it, N in {250, 1000, 4000,
+  10000}, and the ratio of the per-agent figures at 10,000 and 1000 (flat: about 1).
 - ``ppo``: stable-baselines3 PPO agent-steps/s (rollouts and updates) through
   :func:`posc_env.vector.sb3_vec_env` against :class:`posc_env.sb3.SharedPolicyVecEnv` over
   ParallelEnvs, same hyperparameters (needs the ``rl`` extra; skipped without it).
@@ -283,7 +285,9 @@ def bench_pipeline(N: int, steps: int) -> list[dict[str, Any]]:
     _log(f"pipeline N={N}: scenario + design + {steps}-step rollout")
     t0 = time.perf_counter()
     sc = random_scenario(N, seed=1)
+    t1 = time.perf_counter()
     d = design(sc)
+    t2 = time.perf_counter()
     venv = vector_env(1, scenario=sc, max_cycles=steps)
     pol = BatchedReferencePolicy(venv, gains=d)
     obs, _ = venv.reset(seed=0)
@@ -302,8 +306,32 @@ def bench_pipeline(N: int, steps: int) -> list[dict[str, Any]]:
             "max": total,
             "repeats": 1,
             "max_positivity_violation": float(infos["positivity_violation"].max()),
+            "N": N,
+            "scenario_s": t1 - t0,
+            "design_s": t2 - t1,
+            "rollout_s": total - (t2 - t0),
         }
     ]
+
+
+def bench_scaling(small: int, large: int, steps: int) -> list[dict[str, Any]]:
+    """The pipeline at ``small`` and ``large`` N and the cost ratio, in one run (issue 15: the
+    ratio at 1000 -> 10,000 agents is to stay within 15x, i.e. cost about linear in N)."""
+    rows = bench_pipeline(small, steps) + bench_pipeline(large, steps)
+    ratio = rows[1]["median"] / rows[0]["median"]
+    _log(f"pipeline N={large} / N={small}: {ratio:.2f}x (N ratio {large / small:g})")
+    rows.append(
+        {
+            "bench": "pipeline",
+            "config": f"N={large} / N={small} pipeline cost ({large // small}x agents)",
+            "unit": "x",
+            "median": ratio,
+            "min": ratio,
+            "max": ratio,
+            "repeats": 1,
+        }
+    )
+    return rows
 
 
 def peak_memory(N: int, steps: int = 10) -> int:
@@ -608,7 +636,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         help="JSON file to write (default: runs/bench/bench.json, or runs/bench/quick.json with "
         "--quick; the README's table is results/bench.json)",
     )
-    parser.add_argument("--repeats", type=int, default=None, help="timed repeats (default 5)")
+    parser.add_argument(
+        "--repeats", type=int, default=None, help="timed repeats (default 5; 1 with --quick)"
+    )
     parser.add_argument("--no-ppo", action="store_true", help="skip the PPO comparison")
     parser.add_argument(
         "--no-integrations", action="store_true", help="skip the library-integration rows"
@@ -639,8 +669,21 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     sizes = [8, 20] if quick else [8, 100, 1000]
     rows += bench_design(sizes, 1 if quick else 3, designs)
     rows += bench_vector(sizes, [1, 4] if quick else [1, 64, 1024], budget, repeats, designs)
-    rows += bench_pipeline(50 if quick else 1000, 20 if quick else 1000)
-    rows += bench_memory([20, 40] if quick else [250, 1000, 4000])
+    rows += bench_scaling(50, 500, 20) if quick else bench_scaling(1000, 10_000, 1000)
+    rows += bench_memory([20, 40, 400] if quick else [250, 1000, 4000, 10_000])
+    per_agent = {r["config"].split(",")[0]: r["median"] for r in rows if r["bench"] == "memory"}
+    lo, hi = ("N=40", "N=400") if quick else ("N=1000", "N=10000")
+    rows.append(
+        {
+            "bench": "memory",
+            "config": f"{hi} / {lo} peak bytes per agent",
+            "unit": "x",
+            "median": per_agent[hi] / per_agent[lo],
+            "min": per_agent[hi] / per_agent[lo],
+            "max": per_agent[hi] / per_agent[lo],
+            "repeats": 1,
+        }
+    )
     if not args.no_integrations:
         rows += bench_integrations(budget, repeats, quick)
     if not args.no_ppo:

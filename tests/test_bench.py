@@ -32,7 +32,7 @@ def test_mpe2_missing_says_so(monkeypatch):
 
 def test_quick_writes_under_runs_not_results(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    report = bench.main(["--quick", "--no-ppo"])
+    report = bench.main(["--quick", "--no-ppo", "--no-integrations"])
     written = json.loads((tmp_path / "runs" / "bench" / "quick.json").read_text())
     assert written["quick"] is True and len(written["results"]) == len(report["results"])
     assert sorted(p.name for p in tmp_path.iterdir()) == ["runs"]
