@@ -1,0 +1,814 @@
+"""Sampled-data positivity: the exact one-step certificate of the held loop, and a sampled design.
+
+The paper's theorems are continuous-time; the env samples every ``h = dt`` seconds and holds the
+input over the step (zero-order hold). This module answers, exactly, whether the *sampled* loop
+is positive, and designs gains for which it is.
+
+One step of the sampled loop
+----------------------------
+With ``Ad = e^{A h}``, ``Bd = ∫_0^h e^{A s} ds B`` (:func:`posc_env.discretisation.zoh`) and the
+observer update the policy runs, ``xi[k+1] = Phi xi[k] + Gu u[k] + Gy y[k]``, the input
+``u[k] = K1 xi[k] + K2 w_i[k]`` (output feedback) or ``K1 x[k] + K2 w_i[k]`` (state feedback)
+gives, in the coordinates ``(x, xbar = x - xi, w_i)`` of the paper's positivity argument::
+
+    x[k+1]    = (Ad + Bd K1) x - Bd K1 xbar + Bd K2 w_i                          + J d
+    xbar[k+1] = (Ad + Bd K1 - Phi - Gu K1 - Gy C) x + (Phi + Gu K1 - Bd K1) xbar
+                + (Bd - Gu) K2 w_i                                                 + J d
+
+(state feedback: the first line with ``Ad + Bd K1`` on ``x`` and no ``xbar``). The generator
+moves by ``e^{-mu L h} ⊗ e^{A0 h}`` (a product of such factors when the graph switches inside
+the step), which is nonnegative for every ``h`` because ``-mu L`` and ``A0`` are Metzler, and the
+disturbance enters through ``J d = ∫_0^h e^{A (h-s)} D d(t+s) ds >= 0`` for ``d >= 0``. So the
+whole stacked loop maps every ``(x, xbar, w) >= 0`` to a nonnegative state, for every
+nonnegative disturbance, **iff every agent's one-step matrix** (:func:`step_matrix`) **is
+entrywise nonnegative** (necessity: a negative entry ``(r, c)`` is reached from the unit start
+``e_c``). Starts ``x(0) >= 0``, ``xi(0) = 0``, ``w(0) >= 0`` are such states (``xbar = x``).
+Coordinates ``(x, xi)`` would not do: ``Bd K1 <= 0`` there for every ``h > 0``.
+
+Two observers are covered: ``"zoh"``, the exact ZOH discretisation of the paper's continuous
+observer with ``y`` held (what :class:`~posc_env.control.policy.ReferencePolicy` runs for
+continuous-time gains: ``Phi = e^{(A - K3 C) h}``, ``[Gu, Gy] = ∫_0^h e^{(A - K3 C) s} ds
+[B, K3]``), and ``"discrete"``, the observer of the sampled plant that a sampled design uses
+(``Phi = Ad - K3 C``, ``Gu = Bd``, ``Gy = K3``; then ``xbar[k+1] = (Ad - K3 C) xbar + J d``).
+
+The set of periods
+------------------
+For continuous-time gains the one-step matrix is an analytic function of ``h``, and the set
+where it is nonnegative is a union of closed intervals. :func:`sampled_certificate` finds it on
+``[H_MIN, h_max]``: every entry is evaluated on a grid (``GRID`` uniform points, by the
+semigroup ``E(k delta) = E(delta)^k`` of the two exponentials, plus a geometric grid from
+``H_MIN``), each change of sign of an entry (below ``-SIGN_TOL`` times the matrix's scale counts
+as negative) is located by :func:`scipy.optimize.brentq` on exact exponentials to ``XTOL``, and
+every piece between boundaries is classified by an exact evaluation at its midpoint. A sign
+change that enters and leaves within one grid cell (``h_max / GRID`` = 1 ms by default) would be
+missed; below ``H_MIN`` the sign at ``H_MIN`` is taken to hold. ``max_dt`` is the end of the
+first interval when it starts at ``H_MIN``.
+
+Sampled design
+--------------
+:func:`sampled_gains` designs discrete-time gains for one period ``h`` with the standard tools of
+discrete positive systems: a positive system ``z+ = M z + N d`` (``M, N, C >= 0``) is Schur iff
+a linear (or diagonal quadratic) Lyapunov function exists, and its ℓ2 gain is the gain at
+``z = 1``, ``||C (I - M)^{-1} N||_2`` (Farina & Rinaldi 2000, *Positive Linear Systems*, ch. 4-5;
+Kaczorek 2002, *Positive 1D and 2D Systems*; Rantzer 2011, "Distributed control of positive
+systems", CDC, and 2015, "Scalable control of positive systems", Eur. J. Control 24; diagonal
+Lyapunov matrices suffice in the bounded-real lemma of a positive system: Tanaka & Langbort
+2011, IEEE TAC 56(9)). Steps:
+
+1. the sampled regulator equations ``Ad X + Bd U = X e^{A0 h}``, ``C X = C0``, ``X, U >= 0``
+   (solved by :func:`~posc_env.control.regulator.solve_regulator` as the Metzler system
+   ``(Ad - I) X + Bd U = X (e^{A0 h} - I)``), so that ``xtilde = x - X w_av`` has the origin as
+   equilibrium;
+2. the observer gain ``L`` (stored as ``K3``) by a linear program: ``Ad - L C >= 0`` and a
+   linear copositive Lyapunov function ``p^T xbar`` with ``p^T (Ad - L C) <= p^T - t 1^T``,
+   ``t`` maximal (``Z = diag(p) L`` makes both linear);
+3. ``K1 = Y Q2^{-1}`` from one LMI in diagonal ``Q1, Q2 > 0``, ``Y <= 0`` and ``g = gamma^2``:
+   the discrete bounded-real lemma of the whole loop in the coordinates ``(xtilde, xi - X w_av)``,
+   ``M = [[Ad, Bd K1], [L C, Ad - L C + Bd K1]]``, ``N = [J0; 0]``, ``C_cl = [C, 0]``, where
+   ``M Q`` is linear in ``(Q1, Q2, Y)``, with ``Ad Q2 + Bd Y >= 0`` entrywise (``Ad + Bd K1 >= 0``)
+   and ``g`` minimal (state feedback: ``M = Ad + Bd K1`` alone). ``K2 = U - K1 X >= 0``.
+
+Then, as for the continuous design, everything is checked afresh in numpy by
+:func:`verify_sampled_gains`: the one-step matrix is nonnegative, the loop is Schur, and the
+exact ℓ2 gain ``||G(1)||_2`` of the whole loop (``d`` held over each sample) is at most gamma.
+
+How this relates to the paper: the structure is the paper's (regulator equations, ``-K1 >= 0``,
+``K2 = U - K1 X``, observer error ``xbar``), with "Metzler" replaced by "nonnegative", "Hurwitz"
+by "Schur" and the L2 gain at ``s = 0`` by the ℓ2 gain at ``z = 1``. Theorems 1 and 2 certify
+the continuous loop only; the sampled design certifies the loop the env actually runs, at one
+``h``, and its gains mean nothing at another period.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy.linalg import expm
+from scipy.optimize import brentq
+
+from ..discretisation import zoh
+from ..errors import DesignError
+from ..systems import Agent, Pattern
+from ..validation import Array
+from .gains import AgentGains, Certificate
+
+#: Periods looked at by default: ``(0, H_MAX]`` seconds.
+H_MAX = 2.0
+#: Uniform grid points on ``(0, h_max]``.
+GRID = 2000
+#: Smallest period looked at; the sign there is taken for ``(0, H_MIN)``.
+H_MIN = 1e-4
+#: Entries above ``-SIGN_TOL * max(1, max |T|)`` count as nonnegative.
+SIGN_TOL = 1e-12
+#: Boundary accuracy of :func:`scipy.optimize.brentq`, in seconds.
+XTOL = 1e-13
+OBSERVERS = ("zoh", "discrete")
+#: Lower bound of the diagonal Lyapunov entries of the sampled design (upper bound 1: the scale).
+Q_MIN = 1e-6
+#: Observer / state-gain alternations of the sampled output-feedback design.
+ALTERNATIONS = 3
+
+
+@dataclass(frozen=True)
+class SampledCertificate:
+    """The exact set of sampling periods for which one agent type's held loop is positive.
+
+    Attributes
+    ----------
+    feedback : {"state", "output"}
+    observer : {"zoh", "discrete"} or None
+        The observer update certified (None for state feedback).
+    intervals : tuple of (float, float)
+        Closed intervals of ``h`` in ``[H_MIN, h_max]`` where the one-step matrix is entrywise
+        nonnegative; for a sampled design the single point ``(h, h)`` it was designed for.
+    h_max : float
+        Largest period looked at.
+    boundaries : tuple of (float, str)
+        Each period where an entry changes sign, with the entry (``"xbar[0] <- x[1]"``).
+    min_entry : float
+        Smallest entry of the one-step matrix at ``h_max`` (sampled design: at its ``h``).
+    near_zero : str
+        Entries already negative at ``H_MIN`` (so for all small periods), or "".
+    """
+
+    feedback: str
+    observer: str | None
+    intervals: tuple[tuple[float, float], ...]
+    h_max: float
+    boundaries: tuple[tuple[float, str], ...] = ()
+    min_entry: float = 0.0
+    near_zero: str = ""
+
+    @property
+    def max_dt(self) -> float:
+        """Sup of the first interval ``(0, h*]`` (0 when the loop is not positive near 0)."""
+        if self.intervals and self.intervals[0][0] <= H_MIN * (1 + 1e-9):
+            return self.intervals[0][1]
+        return 0.0
+
+    def holds(self, h: float) -> bool:
+        """Whether period ``h`` lies in the certified set (to ``XTOL``)."""
+        return any(lo - XTOL <= h <= hi + XTOL for lo, hi in self.intervals)
+
+    def describe(self) -> str:
+        """The set as text, e.g. ``"(0, 0.06012]"`` or ``"h = 0.4 only"``."""
+        if not self.intervals:
+            return f"none of ({H_MIN:g}, {self.h_max:g}]"
+        parts = []
+        for lo, hi in self.intervals:
+            if lo == hi:
+                parts.append(f"h = {lo:g} only")
+            elif lo <= H_MIN * (1 + 1e-9):
+                parts.append(f"(0, {hi:.7g}]")
+            else:
+                parts.append(f"[{lo:.7g}, {hi:.7g}]")
+        return " ∪ ".join(parts)
+
+
+def observer_step(
+    agent: Agent, K3: Any, h: float, observer: str = "zoh"
+) -> tuple[Array, Array, Array]:
+    """``(Phi, Gu, Gy)`` of the observer update ``xi+ = Phi xi + Gu u + Gy y`` for period ``h``.
+
+    ``"zoh"``: the exact ZOH discretisation of ``xi' = (A - K3 C) xi + B u + K3 y`` with ``u``,
+    ``y`` held; ``"discrete"``: ``(Ad - K3 C, Bd, K3)``, the observer of the sampled plant.
+    """
+    K3 = np.asarray(K3, dtype=float)
+    if observer == "discrete":
+        Ad, Bd = zoh(agent.A, agent.B, h)
+        return Ad - K3 @ agent.C, Bd, K3.copy()
+    Phi, Gam = zoh_observer(agent.A, agent.B, agent.C, K3, h)
+    return Phi, Gam[:, : agent.m], Gam[:, agent.m :]
+
+
+def zoh_observer(A: Array, B: Array, C: Array, K3: Array, h: float) -> tuple[Array, Array]:
+    """``(e^{(A - K3 C) h}, ∫_0^h e^{(A - K3 C) s} ds [B, K3])``: one exponential (Van Loan)."""
+    E = _aug_exp(A - K3 @ C, np.hstack([B, K3]), h)
+    n = A.shape[0]
+    return E[:n, :n], E[:n, n:]
+
+
+def step_matrix(
+    agent: Agent, K1: Any, K2: Any, K3: Any = None, h: float = 0.1, observer: str = "zoh"
+) -> Array:
+    """One agent's one-step matrix of the sampled loop (module docstring).
+
+    Parameters
+    ----------
+    agent : Agent
+    K1 : (m, n) array_like
+    K2 : (m, n0) array_like
+    K3 : (n, l) array_like, optional
+        Given: output feedback, coordinates ``(x, xbar, w_i)``; None: state feedback, ``(x, w_i)``.
+    h : float
+        Sampling period.
+    observer : {"zoh", "discrete"}
+
+    Returns
+    -------
+    (n, n + n0) or (2n, 2n + n0) ndarray
+        Rows: the next ``x`` (and ``xbar``); columns: ``x`` (``xbar``), ``w_i``.
+    """
+    Ad, Bd = zoh(agent.A, agent.B, h)
+    obs = None if K3 is None else observer_step(agent, K3, h, observer)
+    return _assemble(agent.C, np.asarray(K1, float), np.asarray(K2, float), Ad, Bd, obs)
+
+
+def _assemble(C: Array, K1: Array, K2: Array, Ad: Array, Bd: Array, obs: Any) -> Array:
+    """The matrix of :func:`step_matrix` from its blocks (broadcasts over leading axes)."""
+    BK1 = Bd @ K1
+    if obs is None:
+        return np.concatenate([Ad + BK1, Bd @ K2], axis=-1)
+    Phi, Gu, Gy = obs
+    GK1 = Gu @ K1
+    top = np.concatenate([Ad + BK1, -BK1, Bd @ K2], axis=-1)
+    bottom = np.concatenate(
+        [Ad + BK1 - Phi - GK1 - Gy @ C, Phi + GK1 - BK1, (Bd - Gu) @ K2], axis=-1
+    )
+    return np.concatenate([top, bottom], axis=-2)
+
+
+def entry_label(n: int, n0: int, output: bool, r: int, c: int) -> str:
+    """Name of entry ``(r, c)`` of :func:`step_matrix`, e.g. ``"xbar[0] <- x[1]"``."""
+    rows = [f"x[{j}]" for j in range(n)] + ([f"xbar[{j}]" for j in range(n)] if output else [])
+    cols = rows + [f"w[{j}]" for j in range(n0)]
+    return f"{rows[r]} <- {cols[c]}"
+
+
+def _negative(T: Array) -> Array:
+    scale = np.maximum(1.0, np.abs(T).max(axis=(-2, -1), keepdims=True))
+    return T < -SIGN_TOL * scale
+
+
+def sampled_certificate(
+    agent: Agent,
+    K1: Any,
+    K2: Any,
+    K3: Any = None,
+    *,
+    h_max: float = H_MAX,
+    grid: int = GRID,
+) -> SampledCertificate:
+    """The exact set of periods in ``[H_MIN, h_max]`` where :func:`step_matrix` is nonnegative.
+
+    For continuous-time gains run as :class:`~posc_env.control.policy.ReferencePolicy` runs them
+    (observer ``"zoh"``). See the module docstring for the method and its tolerances.
+
+    Parameters
+    ----------
+    agent : Agent
+    K1, K2 : array_like
+    K3 : array_like, optional
+        Given: output feedback.
+    h_max : float
+    grid : int
+        Uniform grid points on ``(0, h_max]``.
+
+    Returns
+    -------
+    SampledCertificate
+    """
+    K1, K2 = np.asarray(K1, float), np.asarray(K2, float)
+    output = K3 is not None
+    if output:
+        K3 = np.asarray(K3, float)
+    n, n0 = agent.n, K2.shape[1]
+
+    def exact(h: float) -> Array:
+        return step_matrix(agent, K1, K2, K3, h)
+
+    # Grid values by the semigroup of the two exponentials (one expm each, then products).
+    delta = h_max / grid
+    hs_geo = np.geomspace(H_MIN, delta, 12)[:-1] if delta > H_MIN else np.empty(0)
+    hs = np.concatenate([hs_geo, delta * np.arange(1, grid + 1)])
+    vals = np.empty((hs.size, *exact(delta).shape))
+    for k, h in enumerate(hs_geo):
+        vals[k] = exact(float(h))
+    nn, m = agent.n, agent.m
+    pa = _powers(_aug_exp(agent.A, agent.B, delta), grid)
+    obs = None
+    if output:
+        po = _powers(_aug_exp(agent.A - K3 @ agent.C, np.hstack([agent.B, K3]), delta), grid)
+        obs = (po[:, :nn, :nn], po[:, :nn, nn : nn + m], po[:, :nn, nn + m :])
+    vals[hs_geo.size :] = _assemble(agent.C, K1, K2, pa[:, :nn, :nn], pa[:, :nn, nn:], obs)
+    neg = _negative(vals)  # (G, r, c)
+    changes = np.nonzero(neg[1:] != neg[:-1])
+    bounds: list[tuple[float, str]] = []
+    for k, r, c in zip(*changes, strict=True):
+        a, b = float(hs[k]), float(hs[k + 1])
+
+        def f(h: float, r: int = r, c: int = c) -> float:
+            T = exact(h)
+            return float(T[r, c] + SIGN_TOL * max(1.0, float(np.abs(T).max())))
+
+        fa, fb = f(a), f(b)
+        if fa == 0.0 or fb == 0.0 or np.sign(fa) == np.sign(fb):
+            root = a if fa == 0.0 else b  # drift of the products at a cell edge
+        else:
+            root = brentq(f, a, b, xtol=XTOL, rtol=4 * np.finfo(float).eps)
+        bounds.append((float(root), entry_label(n, n0, output, int(r), int(c))))
+    bounds.sort()
+    edges = [float(hs[0]), *(b for b, _ in bounds), float(h_max)]
+    pieces: list[list[float]] = []
+    for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+        if hi <= lo:
+            continue
+        if not _negative(exact(0.5 * (lo + hi))).any():
+            if pieces and pieces[-1][1] >= lo - XTOL:
+                pieces[-1][1] = hi
+            else:
+                pieces.append([lo, hi])
+    return SampledCertificate(
+        feedback="output" if output else "state",
+        observer="zoh" if output else None,
+        intervals=tuple((lo, hi) for lo, hi in pieces),
+        h_max=float(h_max),
+        boundaries=tuple(bounds),
+        min_entry=float(exact(float(h_max)).min()),
+        near_zero=", ".join(
+            entry_label(n, n0, output, int(r), int(c)) for r, c in zip(*np.nonzero(neg[0]))
+        ),
+    )
+
+
+def _powers(E: Array, k: int) -> Array:
+    """``E^1, ..., E^k`` stacked, by doubling (about log2 k batched products)."""
+    out = np.empty((k, *E.shape))
+    out[0] = E
+    done = 1
+    while done < k:
+        step = min(done, k - done)
+        out[done : done + step] = out[:step] @ out[done - 1]
+        done += step
+    return out
+
+
+def _aug_exp(A: Array, G: Array, h: float) -> Array:
+    n, k = G.shape
+    M = np.zeros((n + k, n + k))
+    M[:n, :n] = A
+    M[:n, n:] = G
+    return expm(M * h)
+
+
+def most_negative_entry(T: Array, n: int, n0: int, output: bool) -> tuple[float, str]:
+    """Smallest entry of a one-step matrix and its label."""
+    r, c = np.unravel_index(int(np.argmin(T)), T.shape)
+    return float(T[r, c]), entry_label(n, n0, output, int(r), int(c))
+
+
+def certify_at(
+    agent: Agent, K1: Any, K2: Any, K3: Any, h: float, observer: str
+) -> SampledCertificate:
+    """The certificate of gains designed for one period ``h`` (set: ``h`` itself or empty)."""
+    T = step_matrix(agent, K1, K2, K3, h, observer)
+    ok = not _negative(T).any()
+    return SampledCertificate(
+        feedback="output" if K3 is not None else "state",
+        observer=observer if K3 is not None else None,
+        intervals=((float(h), float(h)),) if ok else (),
+        h_max=float(h),
+        min_entry=float(T.min()),
+    )
+
+
+# --- the sampled design ---------------------------------------------------------------------
+
+
+def sampled_plant(agent: Agent, pattern: Pattern, h: float) -> dict[str, Array]:
+    """``Ad, Bd, J0`` (held-disturbance kernel) of the agent and ``Phi0 = e^{A0 h}``."""
+    Ad, Bd = zoh(agent.A, agent.B, h)
+    J0 = zoh(agent.A, agent.D, h)[1] if agent.D.size else np.zeros((agent.n, 0))
+    Phi0 = zoh(pattern.A0, np.zeros((pattern.n0, 0)), h)[0]
+    return {"Ad": Ad, "Bd": Bd, "J0": J0, "Phi0": Phi0}
+
+
+def sampled_regulator(agent: Agent, pattern: Pattern, h: float) -> tuple[Array, Array]:
+    """A nonnegative solution of ``Ad X + Bd U = X e^{A0 h}``, ``C X = C0``.
+
+    Solved as the continuous-form equations of the Metzler system ``(Ad - I, Bd, C)`` with the
+    pattern ``e^{A0 h} - I`` (same unknowns, same equations).
+    """
+    from .regulator import solve_regulator
+
+    s = sampled_plant(agent, pattern, h)
+    eye, eye0 = np.eye(agent.n), np.eye(pattern.n0)
+    try:
+        shifted = Agent(agent.name, s["Ad"] - eye, s["Bd"], agent.C, agent.D)
+        pat = Pattern(s["Phi0"] - eye0, pattern.C0)
+    except ValueError as exc:  # pragma: no cover - Ad, Bd, Phi0 are nonnegative
+        raise DesignError(f"{agent.name}: sampled regulator: {exc}") from None
+    return solve_regulator(shifted, pat)
+
+
+def whole_loop(
+    agent: Agent, pattern: Pattern, h: float, K1: Any, K3: Any = None
+) -> tuple[Array, Array, Array]:
+    """``(M, N, C_cl)`` of the sampled tracking loop from held ``d`` to ``e``.
+
+    Coordinates ``(xtilde, xbar)`` with the discrete observer (output feedback), where the loop
+    is positive when the design is: ``M = [[Ad + Bd K1, -Bd K1], [0, Ad - K3 C]]``,
+    ``N = [J0; J0]``, ``C_cl = [C, 0]``; state feedback ``(Ad + Bd K1, J0, C)``.
+    """
+    s = sampled_plant(agent, pattern, h)
+    Ad, Bd, J0, C = s["Ad"], s["Bd"], s["J0"], agent.C
+    K1 = np.asarray(K1, float)
+    M1 = Ad + Bd @ K1
+    if K3 is None:
+        return M1, J0, C.copy()
+    n = agent.n
+    M = np.block([[M1, -Bd @ K1], [np.zeros((n, n)), Ad - np.asarray(K3, float) @ C]])
+    return M, np.vstack([J0, J0]), np.hstack([C, np.zeros_like(C)])
+
+
+def unit_circle_gain(M: Any, N: Any, C: Any) -> float:
+    """``||C (I - M)^{-1} N||_2``: the ℓ2 gain of a positive, Schur discrete-time system."""
+    M, N, C = (np.asarray(v, float) for v in (M, N, C))
+    if N.size == 0 or C.size == 0:
+        return 0.0
+    return float(np.linalg.norm(C @ np.linalg.solve(np.eye(M.shape[0]) - M, N), 2))
+
+
+def unit_circle_sweep(M: Any, N: Any, C: Any, points: int = 2001) -> float:
+    """Peak of ``sigma_max(C (z I - M)^{-1} N)`` over ``z = e^{j theta}``, ``theta in [0, pi]``."""
+    M, N, C = (np.asarray(v, float) for v in (M, N, C))
+    eye = np.eye(M.shape[0])
+    zs = np.exp(1j * np.linspace(0.0, np.pi, points))
+    return max(float(np.linalg.norm(C @ np.linalg.solve(z * eye - M, N), 2)) for z in zs)
+
+
+def sampled_gains(
+    agent: Agent,
+    pattern: Pattern,
+    h: float,
+    gamma: float | None,
+    *,
+    output: bool = True,
+    margin: float = 1e-6,
+) -> tuple[AgentGains, dict[str, Any]]:
+    """Discrete-time gains for period ``h`` (module docstring, steps 1-3), verified.
+
+    Parameters
+    ----------
+    agent : Agent
+    pattern : Pattern
+    h : float
+        The sampling period the gains are for.
+    gamma : float or None
+        Required ℓ2 gain of the whole sampled loop; None: minimised, not checked.
+    output : bool
+        Observer-based output feedback (``K3`` is the discrete observer gain ``L``).
+    margin : float
+        Strictness of the LMI (``<= -margin I``).
+
+    Returns
+    -------
+    AgentGains
+    dict
+        ``Q`` and ``gamma_lmi``: the diagonal Lyapunov certificate of the whole positive
+        loop (:func:`lyapunov_certificate`, coordinates of :func:`whole_loop`) and the ℓ2 level
+        it proves; ``gamma_synthesis``: the level step 3's LMI proved.
+
+    Raises
+    ------
+    DesignError
+        Infeasible programs or a failed verification, naming the agent.
+    """
+    name = agent.name
+    X, U = sampled_regulator(agent, pattern, h)
+    s = sampled_plant(agent, pattern, h)
+    Ad, Bd, J0, C = s["Ad"], s["Bd"], s["J0"], agent.C
+    n = agent.n
+    if not output:
+        K1, gam_syn = _state_lmi(Ad, Bd, J0, C, None, margin, name, h)
+        L = None
+    else:
+        K1, L = _output_design(agent, pattern, h, margin)
+        gam_syn = None
+    K2 = U - K1 @ X
+    qdiag, gam_cert = lyapunov_certificate(*whole_loop(agent, pattern, h, K1, L))
+    info: dict[str, Any] = {"Q": qdiag, "gamma_lmi": gam_cert, "gamma_synthesis": gam_syn}
+    if gamma is not None and gam_cert > gamma * (1 + 1e-6):
+        raise DesignError(
+            f"{name}: the sampled design at h = {h:g} cannot meet gamma = {float(gamma):g}: the "
+            f"whole sampled loop it finds has ℓ2 gain {gam_cert:.4g} (diagonal Lyapunov "
+            "certificate)"
+        )
+    cert = verify_sampled_gains(
+        agent, pattern, h, X, U, K1, K2, L, gamma=gamma, lyapunov=(qdiag, gam_cert)
+    )
+    return AgentGains(name, X, U, K1, K2, L, cert), info
+
+
+def _output_design(agent: Agent, pattern: Pattern, h: float, margin: float) -> tuple[Array, Array]:
+    """Steps 2-3 for output feedback: separation, then observer LPs and coupled LMIs (descent).
+
+    With ``L`` fixed and the ratio ``D = Q2 Q1^{-1}`` of the whole loop's diagonal Lyapunov
+    matrix fixed, ``M Q`` is linear in ``(Q1, Y = K1 Q1)``: ``[[Ad Q1 + Bd Y, -Bd Y D],
+    [0, (Ad - L C) Q1 D]]``. Each LMI step starts from a feasible point (the last certificate),
+    so the certified level never rises; each LP step is kept only when the exact gain at
+    ``z = 1`` falls.
+    """
+    s = sampled_plant(agent, pattern, h)
+    Ad, Bd, J0, C = s["Ad"], s["Bd"], s["J0"], agent.C
+    n = agent.n
+
+    def exact(K1: Array, L: Array) -> float:
+        M, N, Ccl = whole_loop(agent, pattern, h, K1, L)
+        if np.abs(np.linalg.eigvals(M)).max() >= 1.0:
+            return math.inf
+        return unit_circle_gain(M, N, Ccl)
+
+    # Start from separation: the state-feedback LMI and the observer LP for unit weights.
+    K1, _ = _state_lmi(Ad, Bd, J0, C, None, margin, agent.name, h)
+    L, _ = _observer_lp(Ad, C, J0, np.ones(n), agent.name)
+    best = exact(K1, L)
+    for _ in range(ALTERNATIONS):
+        q, _g = lyapunov_certificate(*whole_loop(agent, pattern, h, K1, L))
+        try:
+            K1_new, _ = _state_lmi(Ad, Bd, J0, C, L, margin, agent.name, h, ratio=q[n:] / q[:n])
+        except DesignError:
+            break
+        if exact(K1_new, L) < best:
+            K1, best = K1_new, exact(K1_new, L)
+        sens = np.linalg.solve((np.eye(n) - Ad - Bd @ K1).T, C.T).T @ (-Bd @ K1)  # (l, n) >= 0
+        c = np.abs(sens).sum(axis=0)
+        L_new, _ = _observer_lp(Ad, C, J0, c + 1e-3 * max(float(c.max()), 1.0), agent.name)
+        if exact(K1, L_new) < best:
+            L, best = L_new, exact(K1, L_new)
+    return K1, L
+
+
+def _state_lmi(
+    Ad: Array,
+    Bd: Array,
+    J0: Array,
+    C: Array,
+    L: Array | None,
+    margin: float,
+    name: str,
+    h: float,
+    ratio: Array | None = None,
+) -> tuple[Array, float]:
+    """Step 3: ``K1 = Y Q1^{-1}`` and the level proved, from one LMI in diagonal ``Q1``.
+
+    State feedback: ``M Q = Ad Q1 + Bd Y``. Output feedback with observer ``L``: the whole loop
+    of :func:`whole_loop` with ``Q = diag(Q1, Q1 diag(ratio))`` (see :func:`_output_design`).
+    """
+    import cvxpy as cp
+
+    from .synthesis import _solve
+
+    n, m = Bd.shape
+    q1 = cp.Variable(n)
+    Q1 = cp.diag(q1)
+    Y = cp.Variable((m, n))
+    g = cp.Variable()
+    Z = np.zeros
+    if L is not None:
+        Dr = np.diag(np.asarray(ratio, float))
+        BY = Bd @ Y
+        MQ = cp.bmat([[Ad @ Q1 + BY, -BY @ Dr], [Z((n, n)), (Ad - L @ C) @ Q1 @ Dr]])
+        Qd = cp.bmat([[Q1, Z((n, n))], [Z((n, n)), Q1 @ Dr]])
+        N = np.vstack([J0, J0])
+        Ccl = np.hstack([C, np.zeros_like(C)])
+    else:
+        MQ, Qd, N, Ccl = Ad @ Q1 + Bd @ Y, Q1, J0, C
+    big = _brl(Qd, MQ, N, Ccl, g, cp.bmat)
+    k, rest = Qd.shape[0], big.shape[0] - Qd.shape[0]
+    decay = cp.bmat([[Qd, Z((k, rest))], [Z((rest, k)), Z((rest, rest))]])
+    cons = [
+        big + margin * decay << 0,  # scale-free strictness: spectral radius^2 <= 1 - margin
+        Ad @ Q1 + Bd @ Y >= 0,
+        Y <= 0,
+        q1 >= Q_MIN,
+        q1 <= 1 / Q_MIN,
+        g <= 1e8,
+    ]
+    prob = cp.Problem(cp.Minimize(g), cons)
+    _solve(prob)
+    if prob.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or Y.value is None:
+        raise DesignError(
+            f"{name}: the sampled design at h = {h:g} is infeasible: no diagonal Lyapunov "
+            "matrix and K1 <= 0 with Ad + Bd K1 >= 0 make the sampled loop Schur "
+            f"(solver status {prob.status})"
+        )
+    qs = np.asarray(q1.value, float)
+    K1 = np.minimum(np.asarray(Y.value, float) / qs[None, :], 0.0)
+    K1[np.abs(K1) < 1e-9 * max(1.0, float(np.abs(K1).max()))] = 0.0
+    K1 = _onto_nonnegative(Ad, Bd, K1) + 0.0  # + 0.0 turns -0.0 into 0.0
+    return K1, math.sqrt(max(float(g.value), 0.0))
+
+
+def _brl(Q: Any, MQ: Any, N: Array, C: Array, g: Any, bmat: Any) -> Any:
+    """The discrete bounded-real lemma in ``Q = P^{-1}``, symmetrised (``<= 0`` proves
+    ``||G||_inf^2 <= g`` and, with ``Q > 0``, Schur stability).
+
+    ``[[-Q, M Q, N, 0], [Q M^T, -Q, 0, Q C^T], [N^T, 0, -g I, 0], [0, C Q, 0, -I]]``.
+    """
+    k, q, l = N.shape[0], N.shape[1], C.shape[0]
+    Z = np.zeros
+    big = bmat(
+        [
+            [-Q, MQ, N, Z((k, l))],
+            [MQ.T, -Q, Z((k, q)), Q @ C.T],
+            [N.T, Z((q, k)), -g * np.eye(q), Z((q, l))],
+            [Z((l, k)), C @ Q, Z((l, q)), -np.eye(l)],
+        ]
+    )
+    return 0.5 * (big + big.T)
+
+
+def lyapunov_certificate(
+    M: Any, N: Any, C: Any, margin: float = 1e-9
+) -> tuple[Array, float]:
+    """A diagonal Lyapunov certificate of a positive discrete-time system and its ℓ2 level.
+
+    Minimises ``g`` subject to :func:`_brl` with a diagonal ``Q > 0``; for a positive system a
+    diagonal ``Q`` is no restriction (Tanaka & Langbort 2011; Rantzer 2015), so
+    ``sqrt(g)`` is the ℓ2 gain up to the solver's accuracy.
+
+    Returns
+    -------
+    q : (k,) ndarray
+        Diagonal of ``Q``.
+    gamma : float
+        ``sqrt(g)``, scaled up until the LMI holds in floating point (checked with
+        ``numpy.linalg.eigvalsh``).
+    """
+    import cvxpy as cp
+
+    from .synthesis import _solve
+
+    M, N, C = (np.asarray(v, float) for v in (M, N, C))
+    k = M.shape[0]
+    q = cp.Variable(k)
+    g = cp.Variable()
+    Q = cp.diag(q)
+    big = _brl(Q, M @ Q, N, C, g, cp.bmat)
+    prob = cp.Problem(
+        cp.Minimize(g), [big << -margin * np.eye(big.shape[0]), q >= Q_MIN, q <= 1 / Q_MIN]
+    )
+    _solve(prob)
+    if prob.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or q.value is None:
+        raise DesignError(f"no diagonal Lyapunov certificate (solver status {prob.status})")
+    qv = np.asarray(q.value, float)
+    g2 = max(float(g.value), 0.0)
+    for _ in range(60):  # the solver's accuracy: raise g until the LMI holds in numpy
+        lam = float(np.linalg.eigvalsh(_brl(np.diag(qv), M @ np.diag(qv), N, C, g2, np.block)).max())
+        if lam < 0:
+            return qv, math.sqrt(g2)
+        g2 = g2 * (1 + 1e-6) + 1e-12 if lam < 1e-6 * max(1.0, g2) else g2 * 1.01 + 1e-9
+    raise DesignError("the diagonal Lyapunov certificate does not hold in floating point")
+
+
+def _onto_nonnegative(base: Array, G: Array, K: Array) -> Array:
+    """Scale each column of ``K`` by the largest ``f <= 1`` keeping ``base + G K >= 0``.
+
+    ``base >= 0``, so ``f = 0`` is always admissible; solvers return constraint-tight gains
+    whose products miss zero by their accuracy (about 1e-9), which this removes.
+    """
+    K = K.copy()
+    GK = G @ K
+    for j in range(K.shape[1]):
+        neg = GK[:, j] < 0
+        if neg.any():
+            f = min(1.0, float((base[neg, j] / -GK[neg, j]).min()))
+            K[:, j] *= f
+    return K
+
+
+def _observer_lp(Ad: Array, C: Array, J0: Array, c: Array, name: str) -> tuple[Array, Array]:
+    """Discrete observer gain ``L`` by a linear program (module docstring, step 2).
+
+    Variables ``p >= 0`` and ``Z = diag(p) L``: ``diag(p) Ad - Z C >= 0`` (``Ad - L C >= 0``),
+    ``p^T (Ad - L C) + c^T <= p^T`` (a linear Lyapunov function: Schur, since ``c > 0``) and
+    minimal ``p^T J0 1``, which at the optimum is ``c^T (I - Ad + L C)^{-1} J0 1``: the weighted
+    gain of the observer error ``xbar`` at ``z = 1``.
+    """
+    import cvxpy as cp
+
+    from .synthesis import _solve
+
+    n, l = Ad.shape[0], C.shape[0]
+    p = cp.Variable(n)
+    Zv = cp.Variable((n, l))
+    PA = cp.diag(p) @ Ad - Zv @ C
+    obj = cp.sum(J0.T @ p) + 1e-9 * cp.sum(p)
+    prob = cp.Problem(cp.Minimize(obj), [PA >= 0, cp.sum(PA, axis=0) + c <= p, p >= 0])
+    _solve(prob)
+    if prob.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or p.value is None:
+        raise DesignError(
+            f"{name}: no observer gain L makes Ad - L C nonnegative and Schur with a linear "
+            f"Lyapunov function (solver status {prob.status})"
+        )
+    pv = np.maximum(np.asarray(p.value, float), float(c.min()))
+    L = np.asarray(Zv.value, float) / pv[:, None]
+    # Entries of Ad - L C just below zero by solver accuracy: pull L back onto the constraint.
+    L = -_onto_nonnegative(Ad.T, C.T, -L.T).T + 0.0
+    return L, pv
+
+
+def verify_sampled_gains(
+    agent: Agent,
+    pattern: Pattern,
+    h: float,
+    X: Any,
+    U: Any,
+    K1: Any,
+    K2: Any,
+    K3: Any = None,
+    *,
+    gamma: float | None = None,
+    lyapunov: tuple[Array, float] | None = None,
+    regulator_tol: float = 1e-7,
+) -> Certificate:
+    """Check sampled gains in plain numpy; return the certificate or raise :class:`DesignError`.
+
+    Checked: the sampled regulator equations, ``X, U, -K1, K2 >= 0``, ``K2 = U - K1 X``; the
+    one-step matrix (:func:`step_matrix`, observer ``"discrete"``) entrywise nonnegative; the
+    loop Schur; its exact ℓ2 gain ``||G(1)||_2`` (:func:`unit_circle_gain`) at most ``gamma``.
+    The LMI certificate (when given) is re-checked and reported, never relied on.
+
+    Returns
+    -------
+    Certificate
+        ``margins``: ``regulator``, ``*_nonneg``, ``step_nonneg`` (smallest entry of the
+        one-step matrix), ``schur`` (``1 -`` spectral radius), ``l2`` when gamma is given,
+        ``lmi`` when ``lyapunov`` is given; ``l2_gain`` is ``||G(1)||_2``.
+    """
+    name = agent.name
+    X, U, K1, K2 = (np.asarray(v, float) for v in (X, U, K1, K2))
+    s = sampled_plant(agent, pattern, h)
+    Ad, Bd = s["Ad"], s["Bd"]
+    margins: dict[str, float] = {}
+    notes: list[str] = []
+    resid = max(
+        float(np.abs(Ad @ X + Bd @ U - X @ s["Phi0"]).max(initial=0.0)),
+        float(np.abs(agent.C @ X - pattern.C0).max(initial=0.0)),
+        float(np.abs(K2 - (U - K1 @ X)).max(initial=0.0)),
+    )
+    if resid > regulator_tol:
+        raise DesignError(
+            f"{name}: the sampled regulator equations Ad X + Bd U = X e^(A0 h), C X = C0, "
+            f"K2 = U - K1 X fail by {resid:.3g} > {regulator_tol:.3g}"
+        )
+    margins["regulator"] = regulator_tol - resid
+    for label, mat in (("X", X), ("U", U), ("minus_K1", -K1), ("K2", K2)):
+        low = float(mat.min(initial=0.0))
+        margins[f"{label}_nonneg"] = low
+        if low < -1e-9:
+            raise DesignError(f"{name}: {label} must be nonnegative; its smallest entry is {low:.4g}")
+    output = K3 is not None
+    T = step_matrix(agent, K1, K2, K3, h, "discrete")
+    low, where = most_negative_entry(T, agent.n, pattern.n0, output)
+    margins["step_nonneg"] = low
+    if _negative(T).any():
+        raise DesignError(
+            f"{name}: the sampled loop at h = {h:g} is not positive: its one-step matrix has "
+            f"{where} = {low:.4g} < 0"
+        )
+    M, N, Ccl = whole_loop(agent, pattern, h, K1, K3)
+    rho = float(np.abs(np.linalg.eigvals(M)).max())
+    margins["schur"] = 1.0 - rho
+    if rho >= 1.0:
+        raise DesignError(
+            f"{name}: the sampled loop at h = {h:g} is not Schur: spectral radius {rho:.6g}"
+        )
+    gain = unit_circle_gain(M, N, Ccl) if agent.D.size else None
+    if gain is not None and gamma is not None:
+        margins["l2"] = float(gamma) - gain
+        if gain > gamma * (1 + 1e-9):
+            raise DesignError(
+                f"{name}: the whole sampled loop at h = {h:g} has ℓ2 gain {gain:.4g} from d to "
+                f"e > gamma = {float(gamma):g}"
+            )
+    if lyapunov is not None:
+        lam = _brl_residual(agent, pattern, h, K1, K3, *lyapunov)
+        margins["lmi"] = -lam
+        if lam >= 0:
+            notes.append(
+                f"the LMI certificate does not hold in floating point (largest eigenvalue "
+                f"{lam:.3g}); the gains were verified directly"
+            )
+    return Certificate(
+        Q=None,
+        P=None,
+        margins=margins,
+        l2_gain=gain,
+        gamma=None if gamma is None else float(gamma),
+        notes=tuple(notes),
+    )
+
+
+def _brl_residual(
+    agent: Agent, pattern: Pattern, h: float, K1: Array, K3: Any, qdiag: Array, gam: float
+) -> float:
+    """Largest eigenvalue of :func:`_brl` for the whole loop at diagonal ``Q`` and level ``gam``."""
+    M, N, Ccl = whole_loop(agent, pattern, h, K1, K3)
+    Q = np.diag(qdiag)
+    return float(np.linalg.eigvalsh(_brl(Q, M @ Q, N, Ccl, gam**2, np.block)).max())
