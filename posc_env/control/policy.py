@@ -25,7 +25,6 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from scipy.linalg import expm
 
 from ..engine import block_diag
 from ..errors import ValidationError
@@ -94,26 +93,90 @@ def check_design(scenario: Any, design: Design, feedback: str) -> None:
                 raise ValidationError(f"{a.name}: {label} has shape {found}; expected {shape}")
 
 
-def warn_sampling_period(scenario: Any, design: Design, dt: float) -> None:
-    """Warn when ``dt`` exceeds the period up to which the held loop stays positive.
+UNCERTIFIED = ("warn", "raise", "ignore")
 
-    See :func:`posc_env.control.verification.max_sampling_period`; the continuous-time
-    certificate says nothing about sampled use. Identical agent types are checked once.
+
+def check_sampling_period(
+    scenario: Any, design: Design, feedback: str, dt: float, uncertified: str = "warn"
+) -> list[str]:
+    """Check that the held loop at period ``dt`` is positive by the exact sampled certificate.
+
+    For every agent type, the one-step matrix of the sampled loop
+    (:func:`posc_env.control.sampled.step_matrix`, with the observer this policy runs) must be
+    entrywise nonnegative at ``dt``; the message quotes the certified set of periods from
+    ``design.info["sampled"]`` (:class:`~posc_env.control.sampled.SampledCertificate`). A
+    sampled design (``design(..., dt=h)``) holds for ``h`` only: another ``dt`` is an error
+    whatever ``uncertified`` says.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    design : Design
+    feedback : {"output", "state"}
+    dt : float
+    uncertified : {"warn", "raise", "ignore"}
+        What to do when ``dt`` is not certified: warn (``gymnasium.logger.warn``), raise
+        :class:`~posc_env.errors.ValidationError`, or nothing.
+
+    Returns
+    -------
+    list of str
+        One message per uncertified agent type (empty when ``dt`` is certified).
     """
     import gymnasium
 
-    from .verification import max_sampling_period
+    from .sampled import _negative, most_negative_entry, sampled_certificate, step_matrix
 
+    action = check_choice(uncertified, "uncertified", UNCERTIFIED)
+    h = float(dt)
+    sampled = design.info.get("discretisation") == "sampled"
+    if sampled and abs(h - float(design.info["dt"])) > 1e-9 * h:
+        raise ValidationError(
+            f"design: these are sampled gains for dt = {float(design.info['dt']):g}; the env's "
+            f"dt = {h:g} (design again with design(..., dt={h:g}))"
+        )
+    observer = "discrete" if sampled else "zoh"
+    certs = design.info.get("sampled", {}).get(feedback, {})
+    out = []
     for group in scenario.agent_types():
         a = scenario.agents[group[0]]
-        limit = max_sampling_period(a, design.agents[a.name].K1, h_max=2.0 * dt)
-        if dt > limit:
-            names = ", ".join(scenario.agent_names[i] for i in group)
-            gymnasium.logger.warn(
-                f"{names}: dt = {dt:g} exceeds {limit:.4g}, the longest sampling period for "
-                "which the held loop Ad + Bd K1 stays nonnegative; positivity of the sampled "
-                "closed loop is not guaranteed"
-            )
+        g = design.agents[a.name]
+        K3 = g.K3 if feedback == "output" else None
+        T = step_matrix(a, g.K1, g.K2, K3, h, observer)
+        if not _negative(T).any():
+            continue
+        low, where = most_negative_entry(T, a.n, g.K2.shape[1], K3 is not None)
+        cert = certs.get(a.name)
+        if cert is None:
+            cert = sampled_certificate(a, g.K1, g.K2, K3, h_max=max(2.0 * h, 2.0))
+        names = ", ".join(scenario.agent_names[i] for i in group)
+        out.append(
+            f"{names}: the sampled {feedback}-feedback loop is not positive by certificate at "
+            f"dt = {h:g}: its one-step matrix has {where} = {low:.3g} < 0 (the periods where it is "
+            f"positive, exactly: {cert.describe()}); nonnegative starts may leave the positive "
+            "orthant. A "
+            f"sampled design, design(..., dt={h:g}), is positive by certificate at this dt"
+        )
+    if out and action == "raise":
+        raise ValidationError("; ".join(out))
+    if action == "warn":
+        for msg in out:
+            gymnasium.logger.warn(msg)
+    return out
+
+
+def observer_for(design: Design, agent: Any, K3: Any, dt: float) -> tuple[Array, Array]:
+    """``(Phi, [Gu, Gy])`` of the observer a policy runs for ``design`` at period ``dt``.
+
+    Continuous-time gains: :func:`observer_matrices` (exact ZOH of the paper's observer); a
+    sampled design: the discrete observer ``(Ad - K3 C, [Bd, K3])`` it was designed with.
+    """
+    from .sampled import observer_step
+
+    if design.info.get("discretisation") == "sampled":
+        Phi, Gu, Gy = observer_step(agent, K3, dt, "discrete")
+        return Phi, np.hstack([Gu, Gy])
+    return observer_matrices(agent.A, agent.B, agent.C, np.asarray(K3, dtype=float), dt)
 
 
 def observer_matrices(A: Array, B: Array, C: Array, K3: Array, h: float) -> tuple[Array, Array]:
@@ -126,13 +189,9 @@ def observer_matrices(A: Array, B: Array, C: Array, K3: Array, h: float) -> tupl
     Gamma : (n, m + l) ndarray
         ``∫_0^h e^{(A - K3 C) s} ds [B, K3]``.
     """
-    n = A.shape[0]
-    G = np.hstack([B, K3])
-    M = np.zeros((n + G.shape[1], n + G.shape[1]))
-    M[:n, :n] = A - K3 @ C
-    M[:n, n:] = G
-    E = expm(M * h)
-    return E[:n, :n], E[:n, n:]
+    from .sampled import zoh_observer
+
+    return zoh_observer(A, B, C, K3, h)
 
 
 class ReferencePolicy:
@@ -154,6 +213,11 @@ class ReferencePolicy:
         observer runs its ``A_i, B_i, C_i``. Default: the env's own scenario. Pass the nominal
         scenario to run a nominal design on an env of perturbed plants
         (:func:`posc_env.scenarios.perturb`); its agents must have the env's names and sizes.
+    uncertified : {"warn", "raise", "ignore"}
+        What to do when the env's ``dt`` is outside the exact sampled-data positivity
+        certificate of the gains (:func:`check_sampling_period`). ``gains="designed"`` designs
+        continuous-time gains; a Design from ``design(scenario, dt=env.dt)`` is certified at
+        the env's dt (and refused at any other).
 
     Notes
     -----
@@ -170,7 +234,9 @@ class ReferencePolicy:
         gains: Any = "designed",
         feedback: str | None = None,
         model: Any = None,
+        uncertified: str = "warn",
     ) -> None:
+        check_choice(uncertified, "uncertified", UNCERTIFIED)
         reference = getattr(env, "reference", None)
         if reference != "generator":
             raise ValidationError(
@@ -186,7 +252,9 @@ class ReferencePolicy:
         self.env = env
         self.agents = list(scenario.agent_names)
         self.dt = float(env.dt)
-        warn_sampling_period(scenario, self.design, self.dt)
+        self.uncertified = check_sampling_period(
+            scenario, self.design, self.feedback, self.dt, uncertified
+        )
         self.action_bound = float(env.action_bound)
         eng = env.engine
         self._u_start = eng.u_start.copy()
@@ -216,7 +284,7 @@ class ReferencePolicy:
             )
             phis, gbs, gys = [], [], []
             for a, g in zip(scenario.agents, gains_, strict=True):
-                Phi, Gam = observer_matrices(a.A, a.B, a.C, np.asarray(g.K3, dtype=float), self.dt)
+                Phi, Gam = observer_for(self.design, a, g.K3, self.dt)
                 phis.append(Phi)
                 gbs.append(Gam[:, : a.m])
                 gys.append(Gam[:, a.m :])

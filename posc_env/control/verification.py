@@ -118,17 +118,14 @@ def frequency_sweep_gain(A: Any, B: Any, C: Any, omegas: Any = None) -> tuple[fl
 
 
 def max_sampling_period(agent: Agent, K1: Any, h_max: float = 10.0) -> float:
-    """Largest sampling period for which the held state-feedback loop stays positive.
+    """Largest ``h`` such that the held *state-feedback* loop is positive for every period in
+    ``(0, h]``.
 
-    The proofs are in continuous time. Held over a sample (zero-order hold), ``u = K1 x + K2 w``
-    gives ``x[k+1] = (Ad + Bd K1) x[k] + Bd K2 w[k] + (a term >= 0 for d >= 0)`` with
-    ``Ad = e^{A h}``, ``Bd = ∫_0^h e^{A s} ds B``; ``Bd K2 >= 0``, so the sampled loop is positive
-    when ``Ad(h) + Bd(h) K1 >= 0``. That holds for small ``h`` when ``A + B K1`` is Metzler and
-    fails once ``h`` is of the order of ``1 / |K1|``.
-
-    For output feedback the same matrix must be nonnegative (the condition is necessary), but
-    the exactly discretised observer adds sign-indefinite terms of order ``h^2`` to the
-    observer error, so it is not sufficient there.
+    Held over a sample (zero-order hold), ``u = K1 x + K2 w`` gives ``x[k+1] = (Ad + Bd K1) x[k]
+    + Bd K2 w[k] + (a term >= 0 for d >= 0)``; ``Bd K2 >= 0``, so the condition is ``Ad(h) +
+    Bd(h) K1 >= 0``. It says nothing about output feedback, whose exact condition involves the
+    observer too: see :func:`posc_env.control.sampled.sampled_certificate` (both feedbacks, the
+    whole set of periods) and ``Design.info["sampled"]``.
 
     Parameters
     ----------
@@ -140,29 +137,13 @@ def max_sampling_period(agent: Agent, K1: Any, h_max: float = 10.0) -> float:
     Returns
     -------
     float
-        The first ``h`` (to 1e-9 relative, found on a log grid from 1e-4 and refined by
-        bisection) at which an entry of ``Ad(h) + Bd(h) K1`` turns negative; ``h_max`` if none
-        does up to it.
+        ``max_dt`` of :func:`~posc_env.control.sampled.sampled_certificate` for state feedback
+        (``h_max`` if the loop stays positive up to it).
     """
-    from ..discretisation import zoh
+    from .sampled import sampled_certificate
 
     K = np.asarray(K1, dtype=float)
-
-    def positive(h: float) -> bool:
-        Ad, Bd = zoh(agent.A, agent.B, h)
-        M = Ad + Bd @ K
-        return bool(M.min() >= -1e-12 * max(1.0, float(np.abs(M).max())))
-
-    lo = 0.0
-    for h in np.geomspace(1e-4, h_max, 60):
-        if not positive(float(h)):
-            hi = float(h)
-            while hi - lo > 1e-9 * hi:
-                mid = 0.5 * (lo + hi)
-                lo, hi = (mid, hi) if positive(mid) else (lo, mid)
-            return lo
-        lo = float(h)
-    return float(h_max)
+    return sampled_certificate(agent, K, np.zeros((K.shape[0], 1)), h_max=h_max).max_dt
 
 
 def verify_gains(

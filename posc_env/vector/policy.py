@@ -27,6 +27,9 @@ class BatchedReferencePolicy:
         As for ``ReferencePolicy``.
     feedback : {"output", "state"}, optional
         As for ``ReferencePolicy`` (default ``"output"``, or the Design's own).
+    uncertified : {"warn", "raise", "ignore"}
+        As for ``ReferencePolicy``: the env's ``dt`` outside the gains' exact sampled-data
+        positivity certificate (:func:`posc_env.control.policy.check_sampling_period`).
 
     Notes
     -----
@@ -38,12 +41,18 @@ class BatchedReferencePolicy:
     ``episode_start``.
     """
 
-    def __init__(self, venv: Any, gains: Any = "designed", feedback: str | None = None) -> None:
+    def __init__(
+        self,
+        venv: Any,
+        gains: Any = "designed",
+        feedback: str | None = None,
+        uncertified: str = "warn",
+    ) -> None:
         from ..control.policy import (
             FEEDBACKS,
-            observer_matrices,
+            check_sampling_period,
+            observer_for,
             resolve_design,
-            warn_sampling_period,
         )
         from ..engine import block_diag
         from ..validation import check_choice
@@ -60,8 +69,10 @@ class BatchedReferencePolicy:
             )
         fb = None if feedback is None else check_choice(feedback, "feedback", FEEDBACKS)
         self.design = resolve_design(venv.scenario, gains, fb)
-        warn_sampling_period(venv.scenario, self.design, float(venv.dt))
         self.feedback = fb if fb is not None else self.design.feedback
+        self.uncertified = check_sampling_period(
+            venv.scenario, self.design, self.feedback, float(venv.dt), uncertified
+        )
         if self.feedback == "state" and venv.observation != "state":
             raise ValidationError(
                 "state feedback needs x_i in the observations; build the env with "
@@ -98,7 +109,7 @@ class BatchedReferencePolicy:
                     None,
                 )
                 if mats is None:
-                    Phi, Gam = observer_matrices(a.A, a.B, a.C, K3, venv.dt)
+                    Phi, Gam = observer_for(self.design, a, K3, venv.dt)
                     mats = (Phi, Gam[:, : a.m], Gam[:, a.m :])
                     seen.append((a, K3, mats))
                 phis.append(mats[0])
