@@ -265,6 +265,10 @@ def test_max_sampling_period_bounds_the_positive_sampled_loop():
     for h, ok in ((0.99 * limit, True), (1.01 * limit, False)):
         Ad, Bd = zoh(a5.A, a5.B, h)
         assert ((Ad + Bd @ d.agents["agent_5"].K1).min() >= 0) == ok
-    assert d.info["max_dt"]["agent_5"] == pytest.approx(limit)
-    with pytest.warns(UserWarning, match=r"agent_5, agent_6, agent_8: dt = 0.5 exceeds 0.477"):
-        posc_env.ReferencePolicy(posc_env.parallel_env(dt=0.5), gains=d)
+    # info["max_dt"] is the design's own (output) feedback; the state figure is under "sampled"
+    assert d.info["sampled"]["state"]["agent_5"].max_dt == pytest.approx(limit)
+    assert d.info["max_dt"]["agent_5"] == d.info["sampled"]["output"]["agent_5"].max_dt
+    with pytest.warns(UserWarning, match=r"agent_5, agent_6, agent_8: the sampled state-feedback"):
+        posc_env.ReferencePolicy(
+            posc_env.parallel_env(dt=0.5, observation="state"), gains=d, feedback="state"
+        )

@@ -27,12 +27,26 @@ from ..validation import check_choice, check_positive_scalar
 from .assumptions import AssumptionReport, check_assumptions
 from .gains import AgentGains, Certificate, Design
 from .generator import (
+    GENERATOR_BOUNDS,
     algebraic_connectivity,
     check_generator_gain,
     lambda2_lower_bound,
     lemma1_bound,
+    lyapunov_bound,
 )
 from .regulator import solve_regulator
+from .sampled import (
+    SampledCertificate,
+    certify_at,
+    lyapunov_certificate,
+    sampled_certificate,
+    sampled_gains,
+    step_matrix,
+    unit_circle_gain,
+    unit_circle_sweep,
+    verify_sampled_gains,
+    whole_loop,
+)
 from .synthesis import (
     MARGIN,
     Q_MAX,
@@ -55,8 +69,10 @@ __all__ = [
     "AssumptionReport",
     "Certificate",
     "Design",
+    "SampledCertificate",
     "algebraic_connectivity",
     "certificate_from_gains",
+    "certify_at",
     "check_assumptions",
     "check_generator_gain",
     "corollary1",
@@ -65,13 +81,22 @@ __all__ = [
     "frequency_sweep_gain",
     "lambda2_lower_bound",
     "lemma1_bound",
+    "lyapunov_bound",
+    "lyapunov_certificate",
     "max_sampling_period",
     "paper_design",
+    "sampled_certificate",
+    "sampled_gains",
     "solve_regulator",
+    "step_matrix",
     "theorem1",
     "theorem2",
     "tracking_loop",
+    "unit_circle_gain",
+    "unit_circle_sweep",
     "verify_gains",
+    "verify_sampled_gains",
+    "whole_loop",
     "zero_frequency_gain",
 ]
 
@@ -86,6 +111,8 @@ def design(
     gamma: float | None = None,
     margin: float = MARGIN,
     q_max: float = Q_MAX,
+    dt: float | None = None,
+    generator_bound: str = "lemma1",
 ) -> Design:
     """Design and verify the distributed controller of a scenario.
 
@@ -104,6 +131,15 @@ def design(
         Strictness of every matrix inequality (``<= -margin I``).
     q_max : float
         Upper bound of the entries of Q and P (the scale; see :mod:`.synthesis`).
+    dt : float, optional
+        Given: a *sampled* design (:func:`~posc_env.control.sampled.sampled_gains`): discrete-
+        time gains for the env's period ``dt``, whose held loop is positive (nonnegative one-
+        step matrix), Schur and of whole-loop ℓ2 gain at most gamma at that period, with the
+        discrete observer ``xi+ = (Ad - K3 C) xi + Bd u + K3 y``. Such gains hold for that
+        ``dt`` only (the policies refuse another). None: the paper's continuous-time design.
+    generator_bound : {"lemma1", "lyapunov"}
+        The generator-gain condition checked: Lemma 1's (default, as in the paper) or the less
+        conservative common-Lyapunov bound (:func:`~posc_env.control.generator.lyapunov_bound`).
 
     Returns
     -------
@@ -111,8 +147,15 @@ def design(
         ``source="designed"``, ``mu = scenario.generator_gain``; agents of one type share one
         design (:meth:`Scenario.agent_types`). ``info`` holds ``lambda2`` (per graph),
         ``lambda2_lower`` (proven lower bounds, what ``lemma1_bound`` is computed from),
-        ``lemma1_bound``, ``types`` (agent names per type), ``theorem``, ``l2_gain`` (per type,
-        by first agent), ``solve_time_s``.
+        ``lemma1_bound``, ``generator_bound`` (the condition checked and its value), ``types``
+        (agent names per type), ``theorem``, ``l2_gain`` (per type, by first agent; for a
+        sampled design the ℓ2 gain of the whole sampled loop), ``discretisation``
+        (``"continuous"`` or ``"sampled"``), ``dt`` (sampled only), ``sampled`` (the exact
+        sampled-data positivity certificate :class:`~posc_env.control.sampled.SampledCertificate`
+        per feedback and type: ``info["sampled"]["output"]["agent_1"]``), ``max_dt`` (per type,
+        the end of the first certified interval ``(0, max_dt]`` for the design's own feedback),
+        ``lyapunov`` (sampled only: per type the diagonal Lyapunov certificate) and
+        ``solve_time_s``.
 
     Raises
     ------
@@ -125,10 +168,14 @@ def design(
     gam = _gamma(scenario, gamma)
     margin = check_positive_scalar(margin, "margin")
     q_max = check_positive_scalar(q_max, "q_max")
+    h = None if dt is None else check_positive_scalar(dt, "dt")
+    which = check_choice(generator_bound, "generator_bound", GENERATOR_BOUNDS)
     report = check_assumptions(scenario)
     bound = check_generator_gain(
-        scenario.generator_gain, scenario.pattern.A0, lambdas=report.lambda2_lower
+        scenario.generator_gain, scenario.pattern.A0, lambdas=report.lambda2_lower, bound=which
     )
+    if h is not None:
+        return _sampled_design(scenario, fb, gam, report, bound, which, h, margin, t0)
     per_type: list[AgentGains] = []
     for group, (X, U) in zip(report.types, report.regulator, strict=True):
         agent = scenario.agents[group[0]]
@@ -145,7 +192,36 @@ def design(
         theorem = "Corollary 1" if gam is None else "Theorem 1"
     else:
         theorem = "Theorem 2" if gam is not None else "Theorem 2 (no gamma)"
-    return _build(scenario, fb, "designed", gam, report, per_type, bound, theorem, t0)
+    d = _build(scenario, fb, "designed", gam, report, per_type, bound, theorem, t0)
+    d.info["generator_bound"] = {"kind": which, "value": bound}
+    return d
+
+
+def _sampled_design(
+    scenario: Scenario,
+    fb: str,
+    gam: float | None,
+    report: AssumptionReport,
+    bound: float,
+    which: str,
+    h: float,
+    margin: float,
+    t0: float,
+) -> Design:
+    per_type: list[AgentGains] = []
+    lyap: dict[str, Any] = {}
+    for group in report.types:
+        agent = scenario.agents[group[0]]
+        g, extra = sampled_gains(
+            agent, scenario.pattern, h, gam, output=fb == "output", margin=max(margin, 1e-6)
+        )
+        per_type.append(g)
+        lyap[agent.name] = extra
+    theorem = "sampled (discrete-time positive systems)"
+    d = _build(scenario, fb, "designed", gam, report, per_type, bound, theorem, t0, dt=h)
+    d.info["generator_bound"] = {"kind": which, "value": bound}
+    d.info["lyapunov"] = lyap
+    return d
 
 
 def paper_design(scenario: Scenario, feedback: str = "output") -> Design:
@@ -227,6 +303,7 @@ def _build(
     bound: float,
     theorem: str,
     t0: float,
+    dt: float | None = None,
 ) -> Design:
     agents: dict[str, AgentGains] = {}
     owner = {}
@@ -241,18 +318,21 @@ def _build(
         "lambda2": list(report.lambda2),
         "lambda2_lower": list(report.lambda2_lower),
         "lemma1_bound": bound,
+        "generator_bound": {"kind": "lemma1", "value": bound},
         "types": [[names[i] for i in group] for group in report.types],
         "theorem": theorem,
         "l2_gain": {
             names[group[0]]: g.certificate.l2_gain
             for group, g in zip(report.types, per_type, strict=True)
         },
-        "max_dt": {
-            names[group[0]]: max_sampling_period(scenario.agents[group[0]], g.K1)
-            for group, g in zip(report.types, per_type, strict=True)
-        },
+        "discretisation": "continuous" if dt is None else "sampled",
+        "sampled": _sampled_info(scenario, report, per_type, dt),
         "solve_time_s": time.perf_counter() - t0,
     }
+    if dt is not None:
+        info["dt"] = dt
+    # continuous gains: the end of the first certified interval; sampled gains: one period only
+    info["max_dt"] = {k: None if dt else c.max_dt for k, c in info["sampled"][fb].items()}
     return Design(
         feedback=fb,
         source=source,
@@ -261,6 +341,25 @@ def _build(
         agents=agents,
         info=info,
     )
+
+
+def _sampled_info(
+    scenario: Scenario, report: AssumptionReport, per_type: list[AgentGains], dt: float | None
+) -> dict[str, dict[str, SampledCertificate]]:
+    """The exact sampled-data certificates, per feedback and type (see :mod:`.sampled`)."""
+    out: dict[str, dict[str, SampledCertificate]] = {"state": {}}
+    if all(g.K3 is not None for g in per_type):
+        out["output"] = {}
+    for group, g in zip(report.types, per_type, strict=True):
+        a = scenario.agents[group[0]]
+        for fb in out:
+            K3 = g.K3 if fb == "output" else None
+            out[fb][a.name] = (
+                sampled_certificate(a, g.K1, g.K2, K3)
+                if dt is None
+                else certify_at(a, g.K1, g.K2, K3, dt, "discrete")
+            )
+    return out
 
 
 def _renamed(g: AgentGains, name: str) -> AgentGains:

@@ -111,10 +111,64 @@ def lemma1_bound(A0: Any, graphs: Sequence[Graph | Any] | None = None, *, lambda
     return float(norm / lam_min + 1.0)
 
 
+#: Generator-gain conditions: Lemma 1's, or the common-Lyapunov one (module docstring).
+GENERATOR_BOUNDS = ("lemma1", "lyapunov")
+
+
+def lyapunov_bound(A0: Any, graphs: Sequence[Graph | Any] | None = None, *, lambdas: Any = None):
+    """Smallest generator gain the common Lyapunov function ``|w~|^2`` allows (strictly above).
+
+    ``lambda_max((A_0 + A_0^T) / 2) / min_p lambda_2(L_p)``, at least 0 (the eigenvalue enlarged
+    by ``NORM_SLACK`` for its rounding). Lemma 1's bound is sufficient, not necessary:
+    positivity of the generator needs no bound at all (``-mu L_p`` and ``A_0`` are Metzler for
+    every ``mu >= 0``), and decay of the disagreement ``w~ = (Pi ⊗ I) w`` (``Pi = I - 1 1^T /
+    N``) under arbitrary switching is proved by ``V = |w~|^2``: ``V' = 2 w~^T (I ⊗ sym A_0 -
+    mu L_p ⊗ I) w~`` (:func:`lyapunov_decay_matrix`), negative on the disagreement subspace for
+    every graph iff ``mu`` exceeds this value (the two Kronecker terms commute, so the
+    eigenvalues there are ``lambda_k(sym A_0) - mu lambda_j(L_p)``, ``j >= 2``). For the paper's
+    graphs it is 0.048 against Lemma 1's 1.056. ``bound="lyapunov"`` in
+    :func:`check_generator_gain` (and ``generator_bound=`` in :func:`posc_env.control.design`)
+    checks it; Lemma 1 stays the default for fidelity to the paper.
+
+    Parameters and returns as :func:`lemma1_bound`.
+    """
+    lam = _lambdas(graphs, lambdas)
+    lam_min = float(np.min(lam))
+    if lam_min <= 0:
+        raise DesignError(
+            f"the generator needs connected graphs: lambda_2 = {lam_min:.3g} for graph "
+            f"{int(np.argmin(lam))} (Assumption 2)"
+        )
+    A0 = np.asarray(A0, dtype=float)
+    top = float(np.linalg.eigvalsh(0.5 * (A0 + A0.T)).max())
+    return max(0.0, top * (1.0 + NORM_SLACK) / lam_min)
+
+
+def lyapunov_decay_matrix(A0: Any, laplacian: Any, mu: float) -> Array:
+    """``V' / 2`` on the disagreement subspace: ``(E ⊗ I)^T (I ⊗ sym A_0 - mu L ⊗ I) (E ⊗ I)``.
+
+    ``E`` is an orthonormal basis of ``1^⊥``. Negative definite for every graph of the switching
+    set proves exponential agreement of the generator (module docstring). Dense: for tests and
+    small N.
+    """
+    A0 = np.asarray(A0, dtype=float)
+    L = np.asarray(laplacian, dtype=float)
+    N, n0 = L.shape[0], A0.shape[0]
+    E = np.linalg.svd(np.ones((1, N)))[2][1:].T  # (N, N - 1), orthonormal, E^T 1 = 0
+    S = np.kron(np.eye(N), 0.5 * (A0 + A0.T)) - float(mu) * np.kron(L, np.eye(n0))
+    T = np.kron(E, np.eye(n0))
+    return T.T @ S @ T
+
+
 def check_generator_gain(
-    mu: float, A0: Any, graphs: Sequence[Graph | Any] | None = None, *, lambdas: Any = None
+    mu: float,
+    A0: Any,
+    graphs: Sequence[Graph | Any] | None = None,
+    *,
+    lambdas: Any = None,
+    bound: str = "lemma1",
 ) -> float:
-    """Check ``mu`` against Lemma 1; return the bound.
+    """Check ``mu`` against Lemma 1 (or the common-Lyapunov bound); return the bound.
 
     Parameters
     ----------
@@ -122,6 +176,8 @@ def check_generator_gain(
         Generator gain.
     A0, graphs, lambdas
         As in :func:`lemma1_bound`.
+    bound : {"lemma1", "lyapunov"}
+        Lemma 1's condition ``mu >= bound`` or the Lyapunov condition ``mu > bound``.
 
     Returns
     -------
@@ -134,6 +190,15 @@ def check_generator_gain(
         ``"generator gain mu = ... is below Lemma 1's bound ..."``.
     """
     lam = _lambdas(graphs, lambdas)
+    if bound == "lyapunov":
+        value = lyapunov_bound(A0, lambdas=lam)
+        if not float(mu) > value:
+            raise DesignError(
+                f"generator gain mu = {float(mu):g} is not above the common-Lyapunov bound "
+                f"lambda_max(sym A0) / min lambda_2 = {value:.4g} (min lambda_2 = "
+                f"{float(np.min(lam)):.4g} over {len(lam)} graph(s))"
+            )
+        return value
     bound = lemma1_bound(A0, lambdas=lam)
     if float(mu) < bound:
         raise DesignError(

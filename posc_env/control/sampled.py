@@ -81,8 +81,8 @@ the continuous loop only; the sampled design certifies the loop the env actually
 
 from __future__ import annotations
 
+import itertools
 import math
-import warnings
 from dataclasses import dataclass
 from typing import Any
 
@@ -314,7 +314,7 @@ def sampled_certificate(
     bounds.sort()
     edges = [float(hs[0]), *(b for b, _ in bounds), float(h_max)]
     pieces: list[list[float]] = []
-    for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+    for lo, hi in itertools.pairwise(edges):
         if hi <= lo:
             continue
         if not _negative(exact(0.5 * (lo + hi))).any():
@@ -330,7 +330,8 @@ def sampled_certificate(
         boundaries=tuple(bounds),
         min_entry=float(exact(float(h_max)).min()),
         near_zero=", ".join(
-            entry_label(n, n0, output, int(r), int(c)) for r, c in zip(*np.nonzero(neg[0]))
+            entry_label(n, n0, output, int(r), int(c))
+            for r, c in zip(*np.nonzero(neg[0]), strict=True)
         ),
     )
 
@@ -482,7 +483,6 @@ def sampled_gains(
     X, U = sampled_regulator(agent, pattern, h)
     s = sampled_plant(agent, pattern, h)
     Ad, Bd, J0, C = s["Ad"], s["Bd"], s["J0"], agent.C
-    n = agent.n
     if not output:
         K1, gam_syn = _state_lmi(Ad, Bd, J0, C, None, margin, name, h)
         L = None
@@ -623,9 +623,7 @@ def _brl(Q: Any, MQ: Any, N: Array, C: Array, g: Any, bmat: Any) -> Any:
     return 0.5 * (big + big.T)
 
 
-def lyapunov_certificate(
-    M: Any, N: Any, C: Any, margin: float = 1e-9
-) -> tuple[Array, float]:
+def lyapunov_certificate(M: Any, N: Any, C: Any, margin: float = 1e-9) -> tuple[Array, float]:
     """A diagonal Lyapunov certificate of a positive discrete-time system and its ℓ2 level.
 
     Minimises ``g`` subject to :func:`_brl` with a diagonal ``Q > 0``; for a positive system a
@@ -659,7 +657,9 @@ def lyapunov_certificate(
     qv = np.asarray(q.value, float)
     g2 = max(float(g.value), 0.0)
     for _ in range(60):  # the solver's accuracy: raise g until the LMI holds in numpy
-        lam = float(np.linalg.eigvalsh(_brl(np.diag(qv), M @ np.diag(qv), N, C, g2, np.block)).max())
+        lam = float(
+            np.linalg.eigvalsh(_brl(np.diag(qv), M @ np.diag(qv), N, C, g2, np.block)).max()
+        )
         if lam < 0:
             return qv, math.sqrt(g2)
         g2 = g2 * (1 + 1e-6) + 1e-12 if lam < 1e-6 * max(1.0, g2) else g2 * 1.01 + 1e-9
@@ -762,7 +762,9 @@ def verify_sampled_gains(
         low = float(mat.min(initial=0.0))
         margins[f"{label}_nonneg"] = low
         if low < -1e-9:
-            raise DesignError(f"{name}: {label} must be nonnegative; its smallest entry is {low:.4g}")
+            raise DesignError(
+                f"{name}: {label} must be nonnegative; its smallest entry is {low:.4g}"
+            )
     output = K3 is not None
     T = step_matrix(agent, K1, K2, K3, h, "discrete")
     low, where = most_negative_entry(T, agent.n, pattern.n0, output)
