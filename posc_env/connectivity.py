@@ -192,40 +192,46 @@ def inertia_error(L: Any, sigma: float) -> float | None:
     """
     N = L.shape[0]
     A = scipy.sparse.csc_matrix(L - sigma * scipy.sparse.identity(N, format="csc"))
+    shift_rounding = _U * float(np.abs(A.diagonal()).max())
     try:
         lu = _symmetric_lu(A)
     except RuntimeError:  # an exactly zero pivot
         return None
+    del A
     if not np.array_equal(lu.perm_r, lu.perm_c):
         return None  # a row exchange: not a symmetric factorisation
-    Lf = lu.L.tocsr()
-    U = lu.U.tocsr()
+    # Memory: the factors are the only large objects; at most three copies live at once.
+    Lc = lu.L  # CSC: column i holds L_ji, j >= i
+    Ur = lu.U.tocsr()  # CSR: row i holds U_ij, j >= i
     del lu
-    d = U.diagonal()
+    Lc.sort_indices()
+    Ur.sort_indices()
+    d = Ur.diagonal()
     tiny = np.finfo(float).tiny
     if (
         not np.isfinite(d).all()
         or np.count_nonzero(np.abs(d) < tiny) > 0  # a zero or subnormal pivot
         or np.count_nonzero(d < 0) != 1
-        or scipy.sparse.triu(Lf, 1).count_nonzero()
-        or scipy.sparse.tril(U, -1).count_nonzero()
-        or not np.array_equal(Lf.diagonal(), np.ones(N))
+        or not _triangular(Lc)
+        or not _triangular(Ur)
+        or not np.array_equal(Lc.diagonal(), np.ones(N))
     ):
         return None
-    # F = U - D L_f^T and its rounding: each entry one product and one subtraction.
-    DLt = (scipy.sparse.diags(d) @ Lf.T).tocsr()
-    F = (U - DLt).tocsr()
-    row_F = _abs_row_sums(F)
-    del F
-    row_U = _abs_row_sums(U)
-    row_DLt = _abs_row_sums(DLt)
-    del U, DLt
-    Lf.data = np.abs(Lf.data)
+    # F = U - D L_f^T, row i: U_ij - d_i L_ji (one product, one subtraction each: their
+    # rounding is added below as 2u (|U| + |D L_f^T|)).
+    row_U = _abs_sums(Ur)
+    row_DLt = np.abs(d) * _abs_sums(Lc)  # |D L^T| 1: d_i times column i of L
+    if np.array_equal(Ur.indptr, Lc.indptr) and np.array_equal(Ur.indices, Lc.indices):
+        Ur.data -= np.repeat(d, np.diff(Lc.indptr)) * Lc.data  # same pattern: in place
+        row_F = _abs_sums(Ur)
+    else:
+        row_F = _abs_sums((Ur - scipy.sparse.diags(d) @ Lc.T).tocsr())
+    del Ur
+    Lc.data = np.abs(Lc.data)
     n_u = N * _U
     gamma = n_u / (1.0 - n_u)
-    term_dA = gamma * float((Lf @ row_U).max())
-    term_LF = float((Lf @ (row_F + 2.0 * _U * (row_U + row_DLt))).max())
-    shift_rounding = _U * float(np.abs(A.diagonal()).max())
+    term_dA = gamma * float((Lc @ row_U).max())
+    term_LF = float((Lc @ (row_F + 2.0 * _U * (row_U + row_DLt))).max())
     error = 1.01 * (term_dA + term_LF) + shift_rounding
     return error if math.isfinite(error) else None
 
@@ -241,7 +247,16 @@ def _symmetric_lu(A: Any) -> Any:
     )
 
 
-def _abs_row_sums(M: Any) -> Any:
-    """``|M| 1`` of a CSR matrix (shares its index arrays)."""
-    absM = scipy.sparse.csr_matrix((np.abs(M.data), M.indices, M.indptr), shape=M.shape)
-    return absM @ np.ones(M.shape[1])
+def _abs_sums(M: Any) -> Any:
+    """Sums of ``|entries|`` along the compressed axis: row sums of a CSR matrix, column sums
+    of a CSC one (no copy of the index arrays)."""
+    counts = np.diff(M.indptr)
+    owner = np.repeat(np.arange(M.shape[0] if M.format == "csr" else M.shape[1]), counts)
+    return np.bincount(owner, weights=np.abs(M.data), minlength=len(counts))
+
+
+def _triangular(M: Any) -> bool:
+    """Whether every stored index is at or after its own column (CSC: lower triangular) or row
+    (CSR: upper triangular)."""
+    owner = np.repeat(np.arange(len(M.indptr) - 1), np.diff(M.indptr))
+    return bool(np.all(M.indices >= owner))
