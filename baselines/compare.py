@@ -142,7 +142,61 @@ def reference_entries(published: bool = True) -> tuple[list[Entry], str | None]:
                     lambda env, g=gains, f=fb: ReferencePolicy(env, gains=g, feedback=f),
                 )
             )
+    for fb in ("output", "state"):  # discrete-time gains for the env's dt (design(..., dt=))
+        out.append(
+            Entry(
+                f"reference_{fb}_sampled",
+                f"reference, {fb} fb, sampled design",
+                "reference",
+                lambda env, f=fb: ReferencePolicy(env, gains=sampled_design(env, f), feedback=f),
+            )
+        )
     return out, None
+
+
+def sampled_design(env: Any, feedback: str) -> Any:
+    """``design(env.scenario, feedback, dt=env.dt)``: gains positive by certificate at the env's
+    dt (:mod:`posc_env.control.sampled`)."""
+    from posc_env.control import design
+
+    return design(env.scenario, feedback=feedback, dt=env.dt)
+
+
+def certificate_table(entries: list[Entry], env_cfg: dict[str, Any]) -> str:
+    """Each reference row: positive by the exact sampled certificate at the env's dt, and the
+    adversarial starts ``x(0) = e_k`` on every agent, ``xi(0) = 0``, ``w(0) = 0``, d = 0.
+
+    Columns: certificate (yes/no), smallest state over all starts and steps, violating
+    agent-steps (violation above the env's ``positivity_tol``) in percent.
+    """
+    env = bench_env("none", env_cfg)
+    dt = env.dt
+    lines = [
+        f"| policy | positive by certificate at dt = {dt:g} | adversarial starts: min state "
+        "| violating agent-steps [%] |",
+        "|---|---|---:|---:|",
+    ]
+    for e in entries:
+        if e.kind != "reference":
+            continue
+        pol = e.build(env)
+        worst, bad, total = np.inf, 0, 0
+        n_max = max(a.n for a in env.scenario.agents)
+        for k in range(n_max):
+            x0 = {a.name: np.eye(a.n)[k] if k < a.n else np.zeros(a.n) for a in env.scenario.agents}
+            w0 = {a.name: np.zeros(env.scenario.pattern.n0) for a in env.scenario.agents}
+            obs, _ = env.reset(seed=0, options={"x0": x0, "w0": w0})
+            pol.reset()
+            while env.agents:
+                obs, _, _, _, infos = env.step(pol(obs))
+                v = [infos[a]["positivity_violation"] for a in env.possible_agents]
+                bad += sum(x > env.positivity_tol for x in v)
+                total += len(v)
+                low = min(float(env.agent_state(a).min()) for a in env.possible_agents)
+                worst = min(worst, low)
+        cert = "no" if pol.uncertified else "yes"
+        lines.append(f"| {e.label} | {cert} | {worst:.3g} | {100.0 * bad / max(total, 1):.3g} |")
+    return "\n".join(lines)
 
 
 def rl_entries(ckpt_root: Path, seeds: int, env: dict[str, Any]) -> list[Entry]:
@@ -716,6 +770,13 @@ def run(args: Args) -> dict[str, Any]:
         "Mean [95% bootstrap CI].",
         "",
         tables,
+        "#### Reference rows: sampled-data certificate and adversarial starts",
+        "",
+        "Positive by certificate: the exact one-step matrix of the held loop at this dt is "
+        "nonnegative (`Design.info['sampled']`, docs/reproduction.md). Adversarial starts: "
+        "x(0) = e_k on every agent, xi(0) = 0, w(0) = 0, d = 0, one episode per k.",
+        "",
+        certificate_table(entries, env_cfg),
         "#### What the positivity shield cost",
         "",
         "The shield (`posc_env.wrappers.positivity_shield`) replaces each action by the closest "
@@ -813,6 +874,10 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             args.bootstrap = 200
     if not args.out:
         args.out = DEFAULT_OUT[args.quick]
+    from posc_env.validation import check_integer
+
+    for name in ("episodes", "train_seeds", "bootstrap"):
+        check_integer(getattr(args, name), name.replace("_", "-"), minimum=1)
     return run(args)
 
 

@@ -178,3 +178,13 @@ def test_same_env_compares_scenario_files_by_content(tmp_path):
     assert not compare.same_env(compare.env_config(str(a)), bench)
     other = io.save(scenarios.random(3, seed=3), tmp_path / "c.yaml")
     assert not compare.same_env(compare.env_config(str(a)), compare.env_config(str(other)))
+
+
+def test_command_line_errors_are_one_line(capsys):
+    from posc_env import cli
+
+    with pytest.raises(SystemExit) as exc:
+        cli.main(compare.main, compare.PROG, ["--episodes", "0"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("python -m baselines.compare: error: episodes")
