@@ -1,14 +1,16 @@
-"""The simulation engine: all agents, the reference generator and the pattern, stepped exactly.
+"""The exact discrete matrices of a scenario, cached: what the simulator multiplies by.
 
 Pure numpy, no PettingZoo (MPE2's engine/scenario split). The stacked agent state ``x`` is the
 concatenation of the ``x_i`` (block-diagonal dynamics; agents never interact physically), the
 generator state is ``W`` with rows ``w_i^T`` (shape (N, n0)), and ``x0`` is the pattern state
 ``x_0(t) = e^{A0 t} x_00``.
 
-One :meth:`Engine.step` advances all three over ``[t, t + h]`` with the input held constant
-(zero-order hold). The step is split at every disturbance breakpoint (agents) and at every
-switching instant of the topology (generator), and each piece uses exact matrix exponentials
-(:mod:`posc_env.discretisation`). Matrices are cached per piece length.
+:class:`Engine` gives, for a piece of length ``h`` with the input held constant (zero-order
+hold), the stacked agent matrices and disturbance kernels, the pattern step ``e^{A0 h}`` and the
+generator step ``e^{-mu L h}`` of each graph, from exact matrix exponentials
+(:mod:`posc_env.discretisation`), cached per piece length. The one stepping implementation that
+uses them, splitting steps at switching instants and disturbance breakpoints, is
+:class:`posc_env.sim.Simulator`.
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ import scipy.sparse as sp
 from .discretisation import consensus_exponential, disturbance_kernels, quadrature_kernels, zoh
 from .disturbance import Disturbance
 from .scenario import Scenario
-from .topology import TIME_TOL, Schedule
+from .topology import TIME_TOL
 from .validation import Array
 
 #: Stacked systems with more states than this are stepped with sparse block-diagonal matrices.
@@ -41,9 +43,13 @@ CACHE_SIZE = 32
 class LRU(OrderedDict):
     """A dict that keeps its ``limit`` most recently used entries."""
 
-    def __init__(self, limit: int) -> None:
+    def __init__(self, limit: int = 32) -> None:
         super().__init__()
         self.limit = limit
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        # Cached matrices are cheap to rebuild: a copy or a pickle starts empty.
+        return (type(self), (self.limit,))
 
     def get(self, key: Any, default: Any = None) -> Any:
         value = super().get(key, default)
@@ -186,20 +192,21 @@ class Engine:
             pair = self._gen_cache.put(key, (E, self.pattern_matrix(h).T))
         return pair
 
-    # --- stepping -----------------------------------------------------------------------------
-
-    def step_agents(self, x: Array, u: Array, t: float, h: float) -> Array:
-        """Advance the stacked agent state over ``[t, t + h]`` with ``u`` held constant."""
-        dist = self.disturbance
-        if dist.is_zero:  # fast path: one piece, no disturbance term
-            mats = self.agent_matrices(h)
-            return mats[0] @ x + mats[1] @ u
-        edges = [t, *dist.breakpoints(t, t + h), t + h]
-        for a, b in itertools.pairwise(edges):
+    def step_agents(
+        self, x: Array, u: Array, t: float, h: float, cuts: list[float] | None = None
+    ) -> Array:
+        """The stacked agent states (S,) or (S, copies) advanced over ``[t, t + h]`` with
+        ``u`` (M,) or (M, copies) held, in pieces cut at the disturbance's breakpoints
+        (``cuts``: those breakpoints, if known)."""
+        cuts = self.disturbance.breakpoints(t, t + h) if cuts is None else cuts
+        for a, b in itertools.pairwise([t, *cuts, t + h]):
             if b - a <= TIME_TOL * max(1.0, abs(b)):
                 continue
             mats = self.agent_matrices(b - a)
-            x = mats[0] @ x + mats[1] @ u + self.disturbance_effect(a, b, mats)
+            x = mats[0] @ x + mats[1] @ u
+            if not self.disturbance.is_zero:
+                v = self.disturbance_effect(a, b, mats)
+                x = x + (v if x.ndim == 1 else v[:, None])
         return x
 
     def disturbance_effect(self, a: float, b: float, mats: tuple[Any, ...]) -> Array:
@@ -215,24 +222,3 @@ class Engine:
             return mats[2] @ np.concatenate((alpha, s * beta + c * gamma, c * beta - s * gamma))
         offsets, weights = mats[2:]
         return sum(weights[k] @ dist(a + sk) for k, sk in enumerate(offsets))
-
-    def step_generator(self, W: Array, t: float, h: float, schedule: Schedule) -> Array:
-        """Advance the generator rows over ``[t, t + h]``, splitting at switching instants."""
-        end = t + h
-        tol = TIME_TOL * max(1.0, abs(end))
-        a = t
-        while end - a > tol:
-            nxt = schedule.next_switch(a)
-            b = end if nxt >= end - tol else nxt
-            E, E0T = self._generator_piece(schedule.graph_at(a), b - a)
-            W = E @ W @ E0T
-            a = b
-        return W
-
-    def outputs(self, x: Array) -> Array:
-        """Stacked outputs, shape (N, l)."""
-        return (self.C @ x).reshape(len(self.n), -1)
-
-    def most_negative(self, x: Array) -> Array:
-        """Per agent, ``max(0, -min_k x_i[k])``."""
-        return np.maximum(0.0, -np.minimum.reduceat(x, self.x_start[:-1]))

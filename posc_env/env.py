@@ -1,31 +1,20 @@
-"""The PettingZoo shell around :class:`~posc_env.engine.Engine`."""
+"""The PettingZoo ParallelEnv: one copy of :class:`posc_env.sim.Simulator`, seen as dicts."""
 
 from __future__ import annotations
 
-import warnings
 from typing import Any
 
 import gymnasium
 import numpy as np
 from pettingzoo import ParallelEnv
-from scipy.linalg import expm
 
-from .disturbance import make_disturbance
-from .engine import Engine
 from .errors import ValidationError
 from .scenario import Scenario
-from .scenarios import paper
+from .sim import EnvConfig, Simulator, make_config
 from .topology import Schedule
-from .validation import Array, as_vector, check_choice, check_initial, check_positive_scalar
+from .validation import Array, check_choice
 
-#: At most this many pieces (disturbance breakpoints, switching instants) per step on average.
-MAX_PIECES_PER_STEP = 10_000
-#: The pattern may grow to at most this size within an episode (errors squared stay finite).
-MAX_PATTERN_GROWTH = 1e100
-
-OBSERVATIONS = ("state", "output")
-REFERENCES = ("generator", "none")
-POSITIVITY = ("monitor", "terminate")
+RENDER_MODES = ("human", "rgb_array")
 
 
 class PositiveConsensusEnv(ParallelEnv):
@@ -109,9 +98,18 @@ class PositiveConsensusEnv(ParallelEnv):
       component below ``-positivity_tol``; all agents at once. With ``"monitor"`` states evolve
       freely and violations are only recorded.
 
-    ``infos[agent]`` holds ``"t"``, ``"x"`` (true state), ``"y"``, ``"y0"``, ``"e"``, ``"d"``
-    (disturbance at t), ``"graph"`` (active graph index), ``"positivity_violation"`` (``v_i``)
-    and ``"action_clipped"``.
+    ``infos[agent]`` holds entries of the same size for every agent, so that MARL libraries
+    (TorchRL, Tianshou) can stack them: ``"t"``, ``"y"`` (l,), ``"y0"`` (l,), ``"e"`` (l,),
+    ``"d"`` (q,, the disturbance at t), ``"graph"`` (active graph index),
+    ``"positivity_violation"`` (``v_i``) and ``"action_clipped"``. With ``infos="full"`` they
+    also hold ``"x"``, agent i's true state (n_i,); ``env.agent_state(agent)`` reads it in any
+    mode.
+
+    Non-finite numbers never pass silently: a step whose state, observation or reward leaves
+    float range (an unstable agent, huge matrices, or values beyond float32 observations)
+    raises :class:`~posc_env.errors.NonFiniteError` naming the agent and t. An episode whose
+    pattern would outgrow float32 observations is refused at construction (use
+    ``obs_dtype="float64"``).
 
     ## Arguments
 
@@ -119,24 +117,51 @@ class PositiveConsensusEnv(ParallelEnv):
     posc_env.parallel_env(scenario="paper", dt=0.1, max_cycles=3000, disturbance=None,
                           observation="state", reference="generator", positivity="monitor",
                           positivity_weight=100.0, positivity_tol=1e-9, action_bound=1e3,
+                          infos="default", agent_names="index", obs_dtype="float32",
                           render_mode=None)
     ```
 
-    - ``scenario``: ``"paper"`` or a :class:`~posc_env.scenario.Scenario`.
+    - ``scenario``: a registered name (``"paper"``, ``"paper-abs-sin"``, ``"random-32"``,
+      ``"random-128"``: :mod:`posc_env.registry`), a YAML/JSON file path
+      (:func:`posc_env.io.load`) or a :class:`~posc_env.scenario.Scenario`.
     - ``dt``: sampling period in seconds. ``max_cycles``: steps per episode.
     - ``disturbance``: ``None`` (the scenario's), ``"none"``, ``"abs_sin"``, a spec mapping, a
       :class:`~posc_env.disturbance.Disturbance` or a callable ``t -> (q,)``.
     - ``observation``, ``reference``, ``positivity``: the modes above.
+    - ``positivity_weight``: weight of ``v_i^2`` in the reward (>= 0).
+    - ``positivity_tol``: a state component below ``-positivity_tol`` ends the episode with
+      ``positivity="terminate"`` (>= 0).
+    - ``action_bound``: half-width of every action box (> 0, within float32 range).
+    - ``infos``: ``"default"`` (entries of equal size for all agents) or ``"full"`` (plus
+      ``"x"``).
+    - ``agent_names``: ``"index"`` (the scenario's names: ``agent_1`` ... for the paper) or
+      ``"type"`` (``type<k>_<j>``: agent j of type k, the ``<group>_<n>`` form of TorchRL's,
+      AgileRL's and SuperSuit's grouping); ``env.scenario_agent[name]`` gives the scenario's
+      name back (``"agent_3"``: the paper's numbering).
+    - ``obs_dtype``: ``"float32"`` or ``"float64"`` observations and state.
     - ``render_mode``: ``None``, ``"rgb_array"`` or ``"human"`` (needs the ``render`` extra).
+
+    >>> import posc_env
+    >>> env = posc_env.parallel_env(dt=0.1, max_cycles=100)
+    >>> env
+    PositiveConsensusEnv(scenario='paper', N=8, dt=0.1, max_cycles=100)
+    >>> obs, infos = env.reset(seed=0)
+    >>> env.observation_space("agent_1")
+    Box(-inf, [inf inf inf inf inf inf inf  7.], (8,), float32)
+    >>> env.action_space("agent_1")
+    Box(-1000.0, 1000.0, (1,), float32)
+    >>> sorted(infos["agent_1"])
+    ['action_clipped', 'd', 'e', 'graph', 'positivity_violation', 't', 'y', 'y0']
 
     ## Version History
 
-    - v0: initial version.
+    - v0: initial version. Default infos without ``"x"`` (``infos="full"`` restores it).
     """
+
 
     metadata = {
         "name": "posc_v0",
-        "render_modes": ["human", "rgb_array"],
+        "render_modes": list(RENDER_MODES),
         "render_fps": 10,
         "is_parallelizable": True,
     }
@@ -153,134 +178,86 @@ class PositiveConsensusEnv(ParallelEnv):
         positivity_weight: float = 100.0,
         positivity_tol: float = 1e-9,
         action_bound: float = 1e3,
+        infos: str = "default",
+        agent_names: str = "index",
+        obs_dtype: str = "float32",
         render_mode: str | None = None,
     ) -> None:
-        if isinstance(scenario, str):
-            check_choice(scenario, "scenario", ("paper",))
-            scenario = paper()
-        elif not isinstance(scenario, Scenario):
-            raise ValidationError(
-                f"scenario must be 'paper' or a Scenario; found {type(scenario).__name__}"
-            )
-        self.scenario = scenario
-        self.dt = check_positive_scalar(dt, "dt")
-        if (
-            isinstance(max_cycles, bool)
-            or not isinstance(max_cycles, (int, np.integer))
-            or max_cycles < 1
-        ):
-            raise ValidationError(f"max_cycles must be a positive integer; found {max_cycles!r}")
-        self.max_cycles = int(max_cycles)
-        self.observation = check_choice(observation, "observation", OBSERVATIONS)
-        self.reference = check_choice(reference, "reference", REFERENCES)
-        self.positivity = check_choice(positivity, "positivity", POSITIVITY)
-        self.positivity_weight = check_positive_scalar(
-            positivity_weight, "positivity_weight", allow_zero=True
+        config = make_config(
+            scenario=scenario,
+            dt=dt,
+            max_cycles=max_cycles,
+            disturbance=disturbance,
+            observation=observation,
+            reference=reference,
+            positivity=positivity,
+            positivity_weight=positivity_weight,
+            positivity_tol=positivity_tol,
+            action_bound=action_bound,
+            infos=infos,
+            agent_names=agent_names,
+            obs_dtype=obs_dtype,
         )
-        self.positivity_tol = check_positive_scalar(
-            positivity_tol, "positivity_tol", allow_zero=True
-        )
-        self.action_bound = check_positive_scalar(action_bound, "action_bound")
+        self._setup(config, render_mode)
+
+    @classmethod
+    def from_config(cls, config: EnvConfig, render_mode: str | None = None) -> PositiveConsensusEnv:
+        """The env of an already checked :class:`~posc_env.sim.EnvConfig`."""
+        env = cls.__new__(cls)
+        env._setup(config, render_mode)
+        return env
+
+    def _setup(self, config: EnvConfig, render_mode: str | None) -> None:
         if render_mode is not None:
-            check_choice(render_mode, "render_mode", tuple(self.metadata["render_modes"]))
+            check_choice(render_mode, "render_mode", RENDER_MODES)
         self.render_mode = render_mode
-        dist = scenario.disturbance if disturbance is None else disturbance
-        self.disturbance = make_disturbance(dist, scenario.agents[0].q)
-        self._check_resolution()
-        self.engine = Engine(scenario, self.disturbance)
-        self._pattern_step = self.engine.pattern_matrix(self.dt)
-
-        self.possible_agents = scenario.agent_names
+        self.config = config
+        self.scenario = config.scenario
+        self.dt = config.dt
+        self.max_cycles = config.max_cycles
+        self.disturbance = config.disturbance
+        self.observation = config.observation
+        self.reference = config.reference
+        self.positivity = config.positivity
+        self.positivity_weight = config.positivity_weight
+        self.positivity_tol = config.positivity_tol
+        self.action_bound = config.action_bound
+        self.sim = sim = Simulator(config, 1, padded=False)
+        self.engine = sim.engine
+        lay = sim.layout
+        self.possible_agents = list(lay.names)
+        self.scenario_agent = dict(zip(lay.names, self.scenario.agent_names, strict=True))
         self.agents: list[str] = []
-        self._index = {a: i for i, a in enumerate(self.possible_agents)}
-        self._build_layout()
+        self._index = dict(lay.index)
+        self._agent_set: set[str] = set()
+        self._obs_slices = [
+            (a, int(lay.starts[i]), int(lay.starts[i + 1])) for i, a in enumerate(lay.names)
+        ]
+        self._act_shapes = [(int(m),) for m in sim.engine.m]
+        self.state_space = lay.state_space
         self._renderer: Any = None
-        self._np_random: np.random.Generator | None = None
-        self._t = 0.0
-        self._k = 0
+        self._history: list[tuple[float, dict[str, Any]]] = []
 
-    def _check_resolution(self) -> None:
-        """Reject a ``dt`` that would split every step into too many pieces, and episodes in
-        which the pattern overflows (both found by fuzzing: a hang, and NaN errors)."""
-        for what, scale in (
-            ("disturbance", self.disturbance.time_scale),
-            ("switching signal", self.scenario.switching.time_scale),
-        ):
-            if self.dt / scale > MAX_PIECES_PER_STEP:
-                raise ValidationError(
-                    f"dt = {self.dt:g} spans {self.dt / scale:.3g} periods of the {what} "
-                    f"(time scale {scale:g} s); at most {MAX_PIECES_PER_STEP} pieces per step "
-                    "are supported: use a smaller dt"
-                )
-        horizon = self.dt * self.max_cycles
-        with np.errstate(all="ignore"), warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            growth = float(np.abs(expm(self.scenario.pattern.A0 * horizon)).max())
-        if not np.isfinite(growth) or growth > MAX_PATTERN_GROWTH:
-            raise ValidationError(
-                f"the pattern grows by more than {MAX_PATTERN_GROWTH:g} within the episode "
-                f"(dt * max_cycles = {horizon:g} s, e^(A0 T) reaches {growth:.3g}); use a "
-                "shorter episode"
-            )
+    def __repr__(self) -> str:
+        return (
+            f"PositiveConsensusEnv(scenario={self.scenario.name!r}, N={self.scenario.n_agents}, "
+            f"dt={self.dt:g}, max_cycles={self.max_cycles})"
+        )
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()
+        state["_renderer"] = None  # a figure does not travel; it is rebuilt on demand
+        return state
 
     # --- spaces -----------------------------------------------------------------------------
 
-    def _build_layout(self) -> None:
-        sc, eng = self.scenario, self.engine
-        N, n0, l = sc.n_agents, sc.pattern.n0, sc.pattern.l
-        own = eng.n if self.observation == "state" else np.full(N, l)
-        gen = (n0 + l) if self.reference == "generator" else 0
-        sizes = own + gen + l + 1
-        self._obs_start = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
-        starts = self._obs_start[:-1]
-        # Index maps from the stacked quantities into one flat observation buffer.
-        if self.observation == "state":
-            self._idx_own = np.concatenate(
-                [np.arange(s, s + n) for s, n in zip(starts, eng.n, strict=True)]
-            )
-        else:
-            self._idx_own = (starts[:, None] + np.arange(l)).ravel()
-        base = starts + own
-        if gen:
-            self._idx_w = (base[:, None] + np.arange(n0)).ravel()
-            self._idx_c0w = (base[:, None] + n0 + np.arange(l)).ravel()
-        self._idx_nb = (base[:, None] + gen + np.arange(l)).ravel()
-        self._idx_deg = base + gen + l
-        self._degrees = [g.degrees for g in sc.graphs]
-        names = self.possible_agents
-        self._obs_slices = [
-            (a, int(self._obs_start[i]), int(self._obs_start[i + 1])) for i, a in enumerate(names)
-        ]
-        self._x_slices = [
-            (a, int(eng.x_start[i]), int(eng.x_start[i + 1])) for i, a in enumerate(names)
-        ]
-        self._act_shapes = [(int(m),) for m in eng.m]
-        self._no_clip = np.zeros(N, dtype=bool)
-        self._no_clip.setflags(write=False)
-        self._obs_spaces = {}
-        self._act_spaces = {}
-        for i, a in enumerate(self.possible_agents):
-            low = np.full(sizes[i], -np.inf, dtype=np.float32)
-            high = np.full(sizes[i], np.inf, dtype=np.float32)
-            low[-1], high[-1] = 0.0, float(N - 1)
-            self._obs_spaces[a] = gymnasium.spaces.Box(low, high, dtype=np.float32)
-            self._act_spaces[a] = gymnasium.spaces.Box(
-                -self.action_bound, self.action_bound, (int(eng.m[i]),), dtype=np.float32
-            )
-        state_dim = int(eng.n.sum()) + (N * n0 if gen else 0) + l + 1
-        self.state_space = gymnasium.spaces.Box(-np.inf, np.inf, (state_dim,), dtype=np.float32)
+    def observation_space(self, agent: str) -> gymnasium.spaces.Box:
+        """Agent ``agent``'s observation box (see the class docstring)."""
+        return self.sim.layout.observation_spaces[agent]
 
-    @property
-    def np_random(self) -> np.random.Generator:
-        """The env's one random generator (initial states, random switching); seeded by reset."""
-        if self._np_random is None:
-            self._np_random, self._np_random_seed = gymnasium.utils.seeding.np_random()
-        return self._np_random
-
-    @property
-    def schedule(self) -> Schedule:
-        """This episode's switching schedule (drawn at reset from ``np_random``)."""
-        return self._schedule
+    def action_space(self, agent: str) -> gymnasium.spaces.Box:
+        """Agent ``agent``'s input box ``[-action_bound, action_bound]^{m_i}``."""
+        return self.sim.layout.action_spaces[agent]
 
     def observation_layout(self, agent: str) -> dict[str, slice]:
         """Where each part sits in ``agent``'s observation vector.
@@ -288,115 +265,99 @@ class PositiveConsensusEnv(ParallelEnv):
         Keys: ``"x"`` (state mode) or ``"y"`` (output mode); ``"w"`` and ``"c0w"`` (generator
         mode); ``"neighbours"`` (``sum_j a_ij (y_j - y_i)``) and ``"degree"``.
         """
-        i = self._index[agent]
-        sc = self.scenario
-        own = int(self.engine.n[i]) if self.observation == "state" else sc.pattern.l
-        parts = [("x" if self.observation == "state" else "y", own)]
-        if self.reference == "generator":
-            parts += [("w", sc.pattern.n0), ("c0w", sc.pattern.l)]
-        parts += [("neighbours", sc.pattern.l), ("degree", 1)]
-        out, k = {}, 0
-        for key, size in parts:
-            out[key] = slice(k, k + size)
-            k += size
-        return out
+        if agent not in self._index:
+            raise ValidationError(f"observation_layout: unknown agent {agent!r}")
+        return self.sim.layout.slices(self._index[agent])
 
-    def observation_space(self, agent: str) -> gymnasium.spaces.Box:
-        return self._obs_spaces[agent]
+    @property
+    def np_random(self) -> np.random.Generator:
+        """The env's one random generator (initial states, random switching); seeded by reset."""
+        return self.sim.np_randoms[0]
 
-    def action_space(self, agent: str) -> gymnasium.spaces.Box:
-        return self._act_spaces[agent]
+    @property
+    def schedule(self) -> Schedule:
+        """This episode's switching schedule (drawn at reset from ``np_random``)."""
+        self._require_reset("schedule")
+        return self.sim._sched[0]
 
     # --- episode ----------------------------------------------------------------------------
 
     def reset(
         self, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, Array], dict[str, Any]]:
-        if seed is not None or self._np_random is None:
-            self._np_random, self._np_random_seed = gymnasium.utils.seeding.np_random(seed)
-        options = {} if options is None else options
-        if not isinstance(options, dict):
-            raise ValidationError(
-                f"reset options must be a mapping; found {type(options).__name__}"
-            )
-        unknown = set(options) - {"x0", "w0"}
-        if unknown:  # a warning, not an error: generic tools pass options of their own
-            gymnasium.logger.warn(
-                f"reset options: ignoring unknown key(s) {sorted(unknown)}; this env reads "
-                "'x0' and 'w0'"
-            )
-        sc, eng = self.scenario, self.engine
-        lo, hi = sc.x0_range
-        x = self._np_random.uniform(lo, hi, size=int(eng.n.sum()))
-        W = np.array(sc.w0, dtype=float)
-        if "x0" in options:
-            for name, value, i in self._per_agent(options["x0"], "x0"):
-                s, e = eng.x_start[i], eng.x_start[i + 1]
-                v = as_vector(value, f"options['x0'][{name!r}]", "", size=e - s)
-                check_initial(v, f"options['x0'][{name!r}]")
-                x[s:e] = v
-        if "w0" in options:
-            for name, value, i in self._per_agent(options["w0"], "w0"):
-                v = as_vector(value, f"options['w0'][{name!r}]", "", size=sc.pattern.n0)
-                check_initial(v, f"options['w0'][{name!r}]")
-                W[i] = v
-        self._schedule = sc.switching.schedule(self._np_random)
-        self._x = x
-        self._W = W
-        self._x0 = W.mean(axis=0)
-        self._t = 0.0
-        self._k = 0
+        """Start an episode.
+
+        Parameters
+        ----------
+        seed : None or nonnegative int
+            Seeds the env's generator (initial states, random switching); None keeps it (a
+            fresh, OS-seeded one the first time).
+        options : mapping, optional
+            ``{"x0": {agent: (n_i,) array}, "w0": {agent: (n0,) array}}``: nonnegative
+            initial values overriding the drawn ones (agents left out keep theirs). Other keys
+            are ignored with a warning. Everything is checked first: a failed reset leaves the
+            env (and its generator) as it was.
+
+        Returns
+        -------
+        observations : dict agent -> (obs_dim_i,) array
+        infos : dict agent -> dict (see the class docstring)
+        """
+        self.sim.reset(seed, options, per_copy=False)
         self.agents = list(self.possible_agents)
         self._agent_set = set(self.agents)
-        self._clipped = self._no_clip
-        self._graph = self._schedule.graph_at(0.0)
-        obs, infos, _ = self._observe()
+        obs, infos = self._observations(), self.sim.agent_infos()
         if self.render_mode is not None:
-            self._history = [(0.0, infos)]
+            self._history = [(0.0, self.sim.agent_infos(full=True))]
             if self.render_mode == "human":
                 self.render()
         return obs, infos
 
-    def _per_agent(self, mapping: Any, key: str) -> list[tuple[str, Any, int]]:
-        if not isinstance(mapping, dict):
-            raise ValidationError(
-                f"options[{key!r}] must be a mapping agent -> array; found {type(mapping).__name__}"
-            )
-        out = []
-        for name, value in mapping.items():
-            if name not in self._index:
-                raise ValidationError(f"options[{key!r}]: unknown agent {name!r}")
-            out.append((name, value, self._index[name]))
-        return out
-
     def step(self, actions: dict[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
+        """Advance all agents by ``dt`` with the actions held (zero-order hold).
+
+        Parameters
+        ----------
+        actions : dict agent -> (m_i,) array_like
+            One action per live agent. Finite values outside the box are clipped (and flagged
+            in ``infos[agent]["action_clipped"]``); NaN or infinite values raise
+            ValidationError naming the agent.
+
+        Returns
+        -------
+        observations, rewards, terminations, truncations, infos : dicts keyed by agent
+            As PettingZoo's ParallelEnv. When the episode ends, ``env.agents`` becomes empty.
+        """
         if not self.agents:
             raise ValidationError("step() called on a finished episode; call reset() first")
-        u = self._stack_actions(actions)
-        eng, t, h = self.engine, self._t, self.dt
-        self._x = eng.step_agents(self._x, u, t, h)
-        if self.reference == "generator":
-            self._W = eng.step_generator(self._W, t, h, self._schedule)
-        self._x0 = self._pattern_step @ self._x0
-        self._k += 1
-        self._t = self._k * h
-        self._graph = self._schedule.graph_at(self._t)
-        obs, infos, (sq_err, viol) = self._observe()
-        r = -(sq_err + self.positivity_weight * viol**2) * h
-        rewards = dict(zip(self.agents, r.tolist(), strict=True))
-        dead = self.positivity == "terminate" and bool((viol > self.positivity_tol).any())
-        trunc = self._k >= self.max_cycles
-        terminations = dict.fromkeys(self.agents, dead)
-        truncations = dict.fromkeys(self.agents, trunc and not dead)
+        sim = self.sim
+        sim.put_inputs(self._stack_actions(actions), self._action_of(actions))
+        dead, trunc = sim.advance()
+        obs = self._observations()
+        agents = self.agents
+        rewards = dict(zip(agents, sim.rewards[0].tolist(), strict=True))
+        d, tr = bool(dead[0]), bool(trunc[0])
+        terminations = dict.fromkeys(agents, d)
+        truncations = dict.fromkeys(agents, tr)
+        infos = sim.agent_infos()
         if self.render_mode is not None:
-            self._history.append((self._t, infos))
+            self._history.append((self.t, sim.agent_infos(full=True)))
             if self.render_mode == "human":
                 self.render()
-        if dead or trunc:
+        if d or tr:
             self.agents = []
         return obs, rewards, terminations, truncations, infos
 
+    def _observations(self) -> dict[str, Array]:
+        row = self.sim.observations[0]
+        return {a: row[s:e] for a, s, e in self._obs_slices}
+
+    def _action_of(self, actions: dict[str, Any]) -> Any:
+        names = self.possible_agents
+        return lambda c, i: actions[names[i]]
+
     def _stack_actions(self, actions: dict[str, Any]) -> Array:
+        """The actions as the stacked input (M, 1), checked for keys, shapes and types."""
         if not isinstance(actions, dict):
             raise ValidationError(
                 f"actions must be a mapping agent -> array; found {type(actions).__name__}"
@@ -410,44 +371,27 @@ class PositiveConsensusEnv(ParallelEnv):
                 else f"actions: unexpected key(s) {extra}"
             )
         vals = [actions[a] for a in self.possible_agents]
-        u = None
         # Fast path: every action already an array of the right shape.
         if all(
             type(v) is np.ndarray and v.shape == s
             for v, s in zip(vals, self._act_shapes, strict=True)
         ):
             try:
-                u = np.concatenate(vals, dtype=np.float64)
+                return np.concatenate(vals, dtype=np.float64)[:, None]
             except (TypeError, ValueError):
-                u = None
-        if u is None:
-            u = np.concatenate(
-                [
-                    self._one_action(a, v, s)
-                    for a, v, s in zip(self.possible_agents, vals, self._act_shapes, strict=True)
-                ]
-            )
-        if not np.isfinite(u).all():
-            eng = self.engine
-            bad = next(
-                a
-                for i, a in enumerate(self.possible_agents)
-                if not np.isfinite(u[eng.u_start[i] : eng.u_start[i + 1]]).all()
-            )
-            raise ValidationError(
-                f"{bad}: action contains NaN or infinite values: {actions[bad]!r}"
-            )
-        b = self.action_bound
-        if np.abs(u).max() > b:
-            self._clipped = np.logical_or.reduceat(np.abs(u) > b, self.engine.u_start[:-1])
-            u = np.clip(u, -b, b)
-        else:
-            self._clipped = self._no_clip
-        return u
+                pass
+        return np.concatenate(
+            [
+                self._one_action(a, v, s)
+                for a, v, s in zip(self.possible_agents, vals, self._act_shapes, strict=True)
+            ]
+        )[:, None]
 
     @staticmethod
     def _one_action(agent: str, value: Any, shape: tuple[int]) -> Array:
         """Check and convert one agent's action (the slow path, with the error messages)."""
+        if isinstance(value, (str, bytes)):
+            raise ValidationError(f"{agent}: action is not numeric: {value!r}")
         try:
             ui = np.asarray(value, dtype=np.float64)
         except (TypeError, ValueError):
@@ -458,66 +402,77 @@ class PositiveConsensusEnv(ParallelEnv):
             raise ValidationError(f"{agent}: action has shape {ui.shape}; expected {shape}")
         return ui
 
-    # --- observations -------------------------------------------------------------------------
+    # --- what the env holds -------------------------------------------------------------------
 
-    def _observe(self) -> tuple[dict[str, Array], dict[str, Any], tuple[Array, Array]]:
-        eng, x, W = self.engine, self._x, self._W
-        Y = eng.outputs(x)
-        y0 = self.scenario.pattern.C0 @ self._x0
-        E = Y - y0
-        buf = np.empty(self._obs_start[-1], dtype=np.float32)
-        buf[self._idx_own] = x if self.observation == "state" else Y.ravel()
-        if self.reference == "generator":
-            buf[self._idx_w] = W.ravel()
-            buf[self._idx_c0w] = (W @ self.scenario.pattern.C0.T).ravel()
-        buf[self._idx_nb] = (self.engine.neighbour_matrix(self._graph) @ Y).ravel()  # -L y
-        buf[self._idx_deg] = self._degrees[self._graph]
-        obs = {a: buf[s:e] for a, s, e in self._obs_slices}
-        viol = eng.most_negative(x)
-        d = self.disturbance(self._t)
-        t, g = self._t, self._graph
-        infos = {
-            a: {
-                "t": t,
-                "x": x[s:e],
-                "y": y,
-                "y0": y0,
-                "e": err,
-                "d": d,
-                "graph": g,
-                "positivity_violation": v,
-                "action_clipped": c,
-            }
-            for (a, s, e), y, err, v, c in zip(
-                self._x_slices, Y, E, viol.tolist(), self._clipped.tolist(), strict=True
-            )
-        }
-        return obs, infos, ((E * E).sum(axis=1), viol)
+    def _require_reset(self, what: str) -> None:
+        if not self.sim.ready:
+            raise ValidationError(f"{what}: call reset() first (the env has no episode yet)")
+
+    @property
+    def t(self) -> float:
+        """Time of the current sample, ``steps * dt``."""
+        self._require_reset("t")
+        return float(self.sim._k[0]) * self.dt
+
+    def agent_state(self, agent: str) -> Array:
+        """Agent ``agent``'s true state ``x_i`` now (a copy), in any ``infos`` mode."""
+        self._require_reset("agent_state")
+        if agent not in self._index:
+            raise ValidationError(f"agent_state: unknown agent {agent!r}")
+        return self.sim.agent_state(0, self._index[agent])
+
+    @property
+    def _x(self) -> Array:
+        """The stacked true state (S,), a view of the simulator's (for the shield and tests)."""
+        sim = self.sim
+        return sim.features()[sim._sl["x"], 0]
+
+    @property
+    def _W(self) -> Array:
+        """The generator rows ``w_i^T`` (N, n0), a view."""
+        return self.sim._w3(self.sim.features())[:, :, 0].T
+
+    @property
+    def _x0(self) -> Array:
+        """The pattern state (n0,)."""
+        return self.sim._x0[:, 0]
 
     def state(self) -> Array:
-        parts = [self._x]
-        if self.reference == "generator":
-            parts.append(self._W.ravel())
-        parts += [self.scenario.pattern.C0 @ self._x0, [self._t]]
-        return np.concatenate(parts).astype(np.float32)
+        """The global state for centralised critics: ``[x_1, ..., x_N, w_1, ..., w_N (with
+        the generator), y0(t), t]`` (``state_space``)."""
+        self._require_reset("state()")
+        return self.sim.state_vector(0)
 
     # --- rendering ----------------------------------------------------------------------------
 
-    def render(self) -> Array | None:
+    def render(self, mode: str | None = None) -> Array | None:
+        """Draw the graph (active edges) and the outputs so far.
+
+        Returns an RGB frame (H, W, 3) uint8 with ``render_mode="rgb_array"``; draws into a
+        window with ``"human"``; warns and returns None without a render mode. ``mode`` is
+        accepted for callers that pass it (RLlib) and must match the env's render mode.
+        """
+        if mode is not None and mode != self.render_mode:
+            raise ValidationError(
+                f"render(mode={mode!r}): this env renders {self.render_mode!r}; choose the mode "
+                "with parallel_env(render_mode=...)"
+            )
         if self.render_mode is None:
             gymnasium.logger.warn(
                 "render() called without a render_mode; pass render_mode="
                 "'rgb_array' or 'human' to the env"
             )
             return None
+        self._require_reset("render()")
         if self._renderer is None:
             from .render import Renderer
 
             self._renderer = Renderer(self.scenario, human=self.render_mode == "human")
-        frame = self._renderer.draw(getattr(self, "_history", []), self._graph)
+        frame = self._renderer.draw(self._history, int(self.sim._graph[0]))
         return frame if self.render_mode == "rgb_array" else None
 
     def close(self) -> None:
+        """Close the render window, if any."""
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None

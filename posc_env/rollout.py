@@ -89,7 +89,9 @@ def rollout(
     """
     obs, infos = env.reset(seed=seed, options=options)
     agents = list(env.possible_agents)
+    base = env.unwrapped
     rec: list[dict[str, Any]] = [infos]
+    xs: list[Array] = [base._x.copy()]  # the true state, in any infos mode
     us: list[Array] = []
     state, start = None, True
     terminated = False
@@ -101,6 +103,7 @@ def rollout(
         applied = [infos[a].get("shield_action", actions[a]) for a in agents]
         us.append(np.concatenate([np.asarray(v, dtype=float).reshape(-1) for v in applied]))
         rec.append(infos)
+        xs.append(base._x.copy())
         terminated = terminated or any(terms.values())
     bound = env.action_bound
     u = np.clip(np.array(us), -bound, bound) if us else np.zeros((0, int(env.engine.m.sum())))
@@ -109,7 +112,7 @@ def rollout(
         agents=agents,
         dt=env.dt,
         t=np.array([r[first]["t"] for r in rec]),
-        x=np.array([np.concatenate([r[a]["x"] for a in agents]) for r in rec]),
+        x=np.array(xs),
         y=np.array([[r[a]["y"] for a in agents] for r in rec]),
         y0=np.array([r[first]["y0"] for r in rec]),
         e=np.array([[r[a]["e"] for a in agents] for r in rec]),

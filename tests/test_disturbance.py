@@ -59,8 +59,8 @@ def test_env_and_vector_env_accept_the_new_kinds():
         {"kind": "pulse", "level": 1.0, "width": 0.5, "period": 2.0},
         {"kind": "noise", "bound": 1.0, "hold": 0.7, "seed": 0},
     ):
-        env = posc_env.parallel_env(dt=0.4, max_cycles=20, disturbance=spec)
-        venv = posc_env.vector_env(1, dt=0.4, max_cycles=20, disturbance=spec)
+        env = posc_env.parallel_env(infos="full", dt=0.4, max_cycles=20, disturbance=spec)
+        venv = posc_env.vector_env(1, infos="full", dt=0.4, max_cycles=20, disturbance=spec)
         env.reset(seed=0)
         venv.reset(seed=0)
         for _ in range(20):

@@ -49,8 +49,8 @@ def _check_copy(venv, c, obs, infos, o, inf, where):
 def _run_side_by_side(kwargs, seeds, steps, scale, act_seed=0):
     """Step a vector_env and len(seeds) ParallelEnvs with the same actions; compare all."""
     E = len(seeds)
-    venv = vector_env(E, **kwargs)
-    envs = [posc_env.parallel_env(**kwargs) for _ in range(E)]
+    venv = vector_env(E, infos="full", **kwargs)
+    envs = [posc_env.parallel_env(infos="full", **kwargs) for _ in range(E)]
     obs, infos = venv.reset(seed=list(seeds))
     for c, (env, s) in enumerate(zip(envs, seeds, strict=True)):
         o, inf = env.reset(seed=s)
@@ -111,13 +111,13 @@ def test_heterogeneous_inputs_output_mode_and_no_generator():
 def test_large_batch_paths_reproduce_parallel_env(monkeypatch, switching):
     # Many copies switch on: the split state update, the run-by-run agent minima and the
     # staging in spans. Forced here at a few copies, they must reproduce the ParallelEnvs.
-    import posc_env.vector.env as venv_module
+    import posc_env.sim.simulator as venv_module
 
     monkeypatch.setattr(venv_module, "SPLIT_MIN_SAVING", 0)
     monkeypatch.setattr(venv_module, "RUNS_MIN_COPIES", 1)
     monkeypatch.setattr(venv_module, "STAGE_GAP", 0)
     sc = paper("abs_sin") if switching is None else paper().replace(switching=switching)
-    probe = vector_env(2, scenario=sc)
+    probe = vector_env(2, infos="full", scenario=sc)
     assert probe._split < probe.N and probe._min_runs is not None
     assert len(probe._stage_runs) > 1
     kwargs = dict(scenario=sc, max_cycles=40, positivity="terminate")
@@ -128,7 +128,7 @@ def test_large_batch_paths_reproduce_parallel_env(monkeypatch, switching):
 
 def test_sparse_engine_path():
     sc = random_scenario(90, seed=1)
-    venv = vector_env(2, scenario=sc, max_cycles=10)
+    venv = vector_env(2, infos="full", scenario=sc, max_cycles=10)
     assert venv.engine.sparse
     _run_side_by_side(dict(scenario=sc, max_cycles=10), [4, 5], 12, scale=1.0)
 
@@ -137,16 +137,16 @@ def test_sparse_graph_path_reproduces_parallel_env():
     # Above 128 agents: sparse -L for the neighbour terms and the consensus exponential by
     # uniformisation, against the ParallelEnv's dense eigendecomposition; switching inside steps.
     sc = random_scenario(140, seed=5).replace(switching=RANDOM_SWITCHING)
-    venv = vector_env(2, scenario=sc, max_cycles=12, dt=1.3)
+    venv = vector_env(2, infos="full", scenario=sc, max_cycles=12, dt=1.3)
     assert venv.engine.sparse_graphs and venv._K == [None, None]
     _run_side_by_side(dict(scenario=sc, max_cycles=12, dt=1.3), [4, 5], 14, scale=1.0)
 
 
 def test_int_seed_seeds_copy_k_with_seed_plus_k():
-    venv = vector_env(3, max_cycles=5)
+    venv = vector_env(3, infos="full", max_cycles=5)
     obs, infos = venv.reset(seed=10)
     for k in range(3):
-        env = posc_env.parallel_env(max_cycles=5)
+        env = posc_env.parallel_env(infos="full", max_cycles=5)
         o, inf = env.reset(seed=10 + k)
         np.testing.assert_array_equal(infos["x"][k], np.concatenate([inf[a]["x"] for a in o]))
     again, _ = venv.reset(seed=10)
@@ -156,7 +156,7 @@ def test_int_seed_seeds_copy_k_with_seed_plus_k():
 
 
 def test_shapes_masks_and_spaces():
-    venv = vector_env(4)
+    venv = vector_env(4, infos="full")
     obs, infos = venv.reset(seed=0)
     assert obs.shape == (4, 8, 8) and obs.dtype == np.float32
     assert venv.observation_mask.shape == (8, 8)
@@ -172,7 +172,7 @@ def test_shapes_masks_and_spaces():
 
 
 def test_clipping_is_flagged_per_copy_and_agent():
-    venv = vector_env(2, action_bound=1.0)
+    venv = vector_env(2, infos="full", action_bound=1.0)
     venv.reset(seed=0)
     a = np.zeros((2, 8, 1))
     a[1, 3, 0] = 5.0
@@ -181,12 +181,12 @@ def test_clipping_is_flagged_per_copy_and_agent():
 
 
 def test_options_for_all_or_each_copy():
-    venv = vector_env(2)
+    venv = vector_env(2, infos="full")
     x0 = {"agent_1": [1.0, 2.0, 3.0]}
     _, infos = venv.reset(seed=0, options={"x0": x0})
     np.testing.assert_array_equal(infos["x"][:, :3], [[1, 2, 3], [1, 2, 3]])
     _, infos = venv.reset(seed=0, options=[None, {"w0": {"agent_2": [0.0, 0.0]}}])
-    env = posc_env.parallel_env()
+    env = posc_env.parallel_env(infos="full")
     _, inf = env.reset(seed=1, options={"w0": {"agent_2": [0.0, 0.0]}})
     np.testing.assert_allclose(infos["y0"][1], inf["agent_1"]["y0"])
     with pytest.raises(ValidationError, match=r"unknown agent 'nobody'"):
@@ -199,12 +199,12 @@ def test_options_for_all_or_each_copy():
 
 def test_errors():
     with pytest.raises(ValidationError, match=r"num_envs must be a positive integer; found 0"):
-        vector_env(0)
+        vector_env(0, infos="full")
     with pytest.raises(ValidationError, match=r"vector_env does not render"):
-        vector_env(2, render_mode="rgb_array")
+        vector_env(2, infos="full", render_mode="rgb_array")
     with pytest.raises(ValidationError, match=r"dt must be finite and > 0"):
-        vector_env(2, dt=-1.0)
-    venv = vector_env(3)
+        vector_env(2, infos="full", dt=-1.0)
+    venv = vector_env(3, infos="full")
     with pytest.raises(ValidationError, match=r"step\(\) called before reset\(\)"):
         venv.step(np.zeros((3, 8, 1)))
     venv.reset(seed=0)
@@ -221,14 +221,14 @@ def test_errors():
         venv.step(a)
     with pytest.raises(ValidationError, match=r"a list of 2 seeds; expected 3"):
         venv.reset(seed=[1, 2])
-    with pytest.raises(ValidationError, match=r"seed must be None, an int"):
+    with pytest.raises(ValidationError, match=r"reset: seed must be None or a nonnegative integer"):
         venv.reset(seed="x")
 
 
 def test_returned_arrays_are_never_overwritten():
     # The env reuses its large per-step arrays (vector/buffers.py) only once nothing refers to
     # them: results held by the caller, views into them and memoryviews stay as returned.
-    venv = vector_env(3, max_cycles=5)
+    venv = vector_env(3, infos="full", max_cycles=5)
     rng = np.random.default_rng(1)
     held = [venv.reset(seed=0)]
     for _ in range(13):  # two auto-resets: final_obs / final_info held too
@@ -250,7 +250,7 @@ def test_returned_arrays_are_never_overwritten():
 
 
 def test_dropped_results_free_their_arrays_for_reuse():
-    venv = vector_env(512, max_cycles=1000)  # arrays large enough to be pooled
+    venv = vector_env(512, infos="full", max_cycles=1000)  # arrays large enough to be pooled
     venv.reset(seed=0)
     a = np.zeros((512, 8, 1))
     obs_at, x_at = set(), set()
@@ -262,7 +262,7 @@ def test_dropped_results_free_their_arrays_for_reuse():
 
 
 def test_buffer_pool():
-    from posc_env.vector.buffers import BufferPool
+    from posc_env.sim.buffers import BufferPool
 
     small = BufferPool((4, 3), np.float32)  # under POOL_MIN_BYTES: plain np.empty
     small.take()
@@ -285,7 +285,7 @@ def test_buffer_pool():
 
 
 def test_feature_rows():
-    venv = vector_env(2)
+    venv = vector_env(2, infos="full")
     _, infos = venv.reset(seed=0)
     rows = venv.feature_rows(1, "x")  # agent_2: states 3..5 of the stacked x
     np.testing.assert_array_equal(venv.features()[rows].T, infos["x"][:, 3:6])
@@ -310,9 +310,9 @@ def test_batched_policy_matches_reference_policy(feedback, gains, kwargs):
 
     E, seeds = 3, [1, 2, 3]
     kwargs = dict(max_cycles=30, **kwargs)
-    venv = vector_env(E, **kwargs)
+    venv = vector_env(E, infos="full", **kwargs)
     pol = BatchedReferencePolicy(venv, gains=gains, feedback=feedback)
-    envs = [posc_env.parallel_env(**kwargs) for _ in range(E)]
+    envs = [posc_env.parallel_env(infos="full", **kwargs) for _ in range(E)]
     singles = [ReferencePolicy(e, gains=pol.design, feedback=feedback) for e in envs]
     obs, _ = venv.reset(seed=seeds)
     dict_obs = [e.reset(seed=s)[0] for e, s in zip(envs, seeds, strict=True)]
@@ -337,10 +337,10 @@ def test_batched_policy_errors():
     from posc_env.vector import BatchedReferencePolicy
 
     with pytest.raises(ValidationError, match=r"needs a vector_env; found PositiveConsensusEnv"):
-        BatchedReferencePolicy(posc_env.parallel_env(), gains="paper")
+        BatchedReferencePolicy(posc_env.parallel_env(infos="full"), gains="paper")
     with pytest.raises(ValidationError, match=r"reference='generator'"):
-        BatchedReferencePolicy(vector_env(2, reference="none"), gains="paper")
-    pol = BatchedReferencePolicy(vector_env(2), gains="paper")
+        BatchedReferencePolicy(vector_env(2, infos="full", reference="none"), gains="paper")
+    pol = BatchedReferencePolicy(vector_env(2, infos="full"), gains="paper")
     with pytest.raises(ValidationError, match=r"observations have shape \(3, 8, 8\); expected"):
         pol.predict(np.zeros((3, 8, 8), dtype=np.float32))
     with pytest.raises(ValidationError, match=r"state has shape \(2, 3\); expected \(2, 19\)"):
@@ -357,9 +357,13 @@ def test_sb3_adapter_matches_shared_policy_vecenv():
 
     sc = random_scenario(5, seed=2)
     for kwargs in (dict(max_cycles=7), dict(scenario=sc, max_cycles=6, positivity="terminate")):
-        ours = sb3_vec_env(vector_env(3, **kwargs), action_scale=5.0, reward_scale=0.5)
+        ours = sb3_vec_env(
+            vector_env(3, infos="full", **kwargs), action_scale=5.0, reward_scale=0.5
+        )
         ref = SharedPolicyVecEnv(
-            [posc_env.parallel_env(**kwargs) for _ in range(3)], action_scale=5.0, reward_scale=0.5
+            [posc_env.parallel_env(infos="full", **kwargs) for _ in range(3)],
+            action_scale=5.0,
+            reward_scale=0.5,
         )
         ours.seed(4)
         ref.seed(4)
@@ -392,14 +396,17 @@ def test_sb3_adapter_trains_ppo_and_concatenates_groups():
     from posc_env.vector import sb3_vec_env
 
     venv = sb3_vec_env(
-        [vector_env(2, max_cycles=20), vector_env(1, max_cycles=20, disturbance="abs_sin")]
+        [
+            vector_env(2, infos="full", max_cycles=20),
+            vector_env(1, infos="full", max_cycles=20, disturbance="abs_sin"),
+        ]
     )
     assert venv.num_envs == 24
     model = PPO("MlpPolicy", venv, n_steps=8, batch_size=64, n_epochs=1, seed=0)
     model.learn(total_timesteps=192)
     assert venv.get_attr("dt", [0, 23]) == [0.1, 0.1]
     with pytest.raises(ValidationError, match=r"venvs\[1\]: agents or spaces differ"):
-        sb3_vec_env([vector_env(1), vector_env(1, reference="none")])
+        sb3_vec_env([vector_env(1, infos="full"), vector_env(1, infos="full", reference="none")])
     with pytest.raises(ValidationError, match=r"actions have shape \(3, 1\); expected \(24, 1\)"):
         venv.step_async(np.zeros((3, 1)))
 

@@ -74,3 +74,8 @@ class BufferPool:
     def __len__(self) -> int:
         """Arrays kept so far."""
         return len(self._bufs)
+
+    def __getstate__(self) -> dict[str, Any]:
+        # A copy or a pickle starts with no pooled arrays (their reference counts are this
+        # process's); what it returned so far travels with whoever holds it.
+        return {**self.__dict__, "_bufs": []}

@@ -1,0 +1,200 @@
+"""The env's arguments, checked once: :class:`EnvConfig` and :func:`make_config`.
+
+Every env view (:func:`posc_env.parallel_env`, the AEC :func:`posc_env.env`,
+:func:`posc_env.vector_env`) takes the same keyword arguments and builds its simulator from the
+:class:`EnvConfig` that :func:`make_config` returns, so an argument is validated in one place and
+means the same thing everywhere.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import warnings
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy.linalg import expm
+
+from ..disturbance import Disturbance, make_disturbance
+from ..errors import ValidationError
+from ..scenario import Scenario
+from ..validation import check_choice, check_positive_scalar
+
+__all__ = [
+    "MAX_PATTERN_GROWTH",
+    "MAX_PIECES_PER_STEP",
+    "EnvConfig",
+    "make_config",
+    "resolve_scenario",
+]
+
+#: At most this many pieces (disturbance breakpoints, switching instants) per step on average.
+MAX_PIECES_PER_STEP = 10_000
+#: The pattern may grow to at most this size within an episode (errors squared stay finite).
+MAX_PATTERN_GROWTH = 1e100
+#: float32 observations: the largest magnitude that is still finite in float32, with a margin
+#: of 1e3 for the neighbour sums (N terms) and the outputs (C x).
+FLOAT32_SAFE = float(np.finfo(np.float32).max) / 1e3
+
+OBSERVATIONS = ("state", "output")
+REFERENCES = ("generator", "none")
+POSITIVITY = ("monitor", "terminate")
+INFOS = ("default", "full")
+AGENT_NAMES = ("index", "type")
+OBS_DTYPES = ("float32", "float64")
+
+
+@dataclass(frozen=True, eq=False)
+class EnvConfig:
+    """Validated arguments of an env (see :class:`posc_env.PositiveConsensusEnv`)."""
+
+    scenario: Scenario
+    dt: float
+    max_cycles: int
+    disturbance: Disturbance
+    observation: str
+    reference: str
+    positivity: str
+    positivity_weight: float
+    positivity_tol: float
+    action_bound: float
+    infos: str
+    agent_names: str
+    obs_dtype: str
+
+    @property
+    def generator(self) -> bool:
+        """Whether the env runs the reference generator."""
+        return self.reference == "generator"
+
+    def kwargs(self) -> dict[str, Any]:
+        """The keyword arguments that rebuild this config (``scenario`` as the object)."""
+        return {
+            "scenario": self.scenario,
+            "dt": self.dt,
+            "max_cycles": self.max_cycles,
+            "disturbance": self.disturbance,
+            "observation": self.observation,
+            "reference": self.reference,
+            "positivity": self.positivity,
+            "positivity_weight": self.positivity_weight,
+            "positivity_tol": self.positivity_tol,
+            "action_bound": self.action_bound,
+            "infos": self.infos,
+            "agent_names": self.agent_names,
+            "obs_dtype": self.obs_dtype,
+        }
+
+
+def resolve_scenario(scenario: Any) -> Scenario:
+    """A :class:`Scenario` from a Scenario, a registered name or a YAML/JSON file path."""
+    if isinstance(scenario, Scenario):
+        return scenario
+    if isinstance(scenario, (str, os.PathLike)):
+        from ..registry import make_scenario, scenario_names
+
+        text = os.fspath(scenario)
+        if text in scenario_names():
+            return make_scenario(text)
+        if text.lower().endswith((".yaml", ".yml", ".json")):
+            from ..io import load
+
+            return load(text)
+        raise ValidationError(
+            f"scenario: unknown name {text!r}; expected one of {scenario_names()}, a .yaml/.json "
+            "file or a Scenario"
+        )
+    raise ValidationError(
+        "scenario must be a registered name, a .yaml/.json path or a Scenario; found "
+        f"{type(scenario).__name__}"
+    )
+
+
+def _count(value: Any, name: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise ValidationError(f"{name} must be a positive integer; found {value!r}")
+    return int(value)
+
+
+def make_config(
+    scenario: Scenario | str = "paper",
+    dt: float = 0.1,
+    max_cycles: int = 3000,
+    disturbance: Any = None,
+    observation: str = "state",
+    reference: str = "generator",
+    positivity: str = "monitor",
+    positivity_weight: float = 100.0,
+    positivity_tol: float = 1e-9,
+    action_bound: float = 1e3,
+    infos: str = "default",
+    agent_names: str = "index",
+    obs_dtype: str = "float32",
+) -> EnvConfig:
+    """Check the env's keyword arguments (see :class:`posc_env.PositiveConsensusEnv`)."""
+    sc = resolve_scenario(scenario)
+    dt = check_positive_scalar(dt, "dt")
+    max_cycles = _count(max_cycles, "max_cycles")
+    bound = check_positive_scalar(action_bound, "action_bound")
+    if bound > float(np.finfo(np.float32).max):
+        raise ValidationError(
+            f"action_bound = {bound:g} is beyond float32 range (the action spaces are float32); "
+            f"at most {float(np.finfo(np.float32).max):.6g}"
+        )
+    config = EnvConfig(
+        scenario=sc,
+        dt=dt,
+        max_cycles=max_cycles,
+        disturbance=make_disturbance(
+            sc.disturbance if disturbance is None else disturbance, sc.agents[0].q
+        ),
+        observation=check_choice(observation, "observation", OBSERVATIONS),
+        reference=check_choice(reference, "reference", REFERENCES),
+        positivity=check_choice(positivity, "positivity", POSITIVITY),
+        positivity_weight=check_positive_scalar(
+            positivity_weight, "positivity_weight", allow_zero=True
+        ),
+        positivity_tol=check_positive_scalar(positivity_tol, "positivity_tol", allow_zero=True),
+        action_bound=bound,
+        infos=check_choice(infos, "infos", INFOS),
+        agent_names=check_choice(agent_names, "agent_names", AGENT_NAMES),
+        obs_dtype=check_choice(obs_dtype, "obs_dtype", OBS_DTYPES),
+    )
+    _check_resolution(config)
+    return config
+
+
+def _check_resolution(config: EnvConfig) -> None:
+    """Reject a ``dt`` that would split every step into too many pieces, and episodes in which
+    the pattern overflows or leaves the observation dtype's range."""
+    for what, scale in (
+        ("disturbance", config.disturbance.time_scale),
+        ("switching signal", config.scenario.switching.time_scale),
+    ):
+        if config.dt / scale > MAX_PIECES_PER_STEP:
+            raise ValidationError(
+                f"dt = {config.dt:g} spans {config.dt / scale:.3g} periods of the {what} "
+                f"(time scale {scale:g} s); at most {MAX_PIECES_PER_STEP} pieces per step "
+                "are supported: use a smaller dt"
+            )
+    horizon = config.dt * config.max_cycles
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        growth = float(np.abs(expm(config.scenario.pattern.A0 * horizon)).max())
+    if not math.isfinite(growth) or growth > MAX_PATTERN_GROWTH:
+        raise ValidationError(
+            f"the pattern grows by more than {MAX_PATTERN_GROWTH:g} within the episode "
+            f"(dt * max_cycles = {horizon:g} s, e^(A0 T) reaches {growth:.3g}); use a "
+            "shorter episode"
+        )
+    if config.obs_dtype == "float32":
+        x00 = float(np.abs(config.scenario.x00).max()) if config.scenario.x00.size else 0.0
+        peak = growth * max(x00, 1.0) * max(1.0, float(np.abs(config.scenario.pattern.C0).max()))
+        if peak > FLOAT32_SAFE:
+            raise ValidationError(
+                f"the pattern reaches about {peak:.3g} within the episode (dt * max_cycles = "
+                f"{horizon:g} s), beyond what float32 observations hold ({FLOAT32_SAFE:.3g}): "
+                "use a shorter episode or obs_dtype='float64'"
+            )

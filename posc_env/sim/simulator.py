@@ -1,0 +1,908 @@
+"""The one simulator: copies of a scenario stepped together, exactly, in batched numpy.
+
+Every env view is this simulator: :func:`posc_env.parallel_env` (and through it the AEC
+:func:`posc_env.env`) is one copy seen as dicts, :func:`posc_env.vector_env` is E copies seen
+as arrays with automatic reset (as VMAS's Gymnasium env is its batched env with one copy).
+Discretisation (:class:`~posc_env.engine.Engine`'s cached exact matrices), the split of a step
+at switching instants and disturbance breakpoints, the generator step (dense, or sparse by
+uniformisation above ``SPARSE_GRAPH_ABOVE`` agents), rewards, action checks and clipping,
+observations and reset parsing (:mod:`posc_env.sim.options`) live here once.
+
+Internally copies run on the last axis: the array ``Z`` (rows, E) holds for every copy the
+stacked state ``x``, the held input ``u`` (in two blocks around ``x``, see
+:meth:`Simulator._plan_products`), the generator ``W`` (rows ``(j, i)``: component j of agent
+i) and what the observations need (``y``, ``C0 w_i``, the neighbourhood terms). A step is a
+few matrix products for all copies at once. Returned arrays are never modified after they are
+returned (arrays of past steps are reused only once nothing refers to them, see
+:mod:`posc_env.sim.buffers`).
+
+Non-finite numbers never pass silently: a step whose state or reward is not finite, or whose
+observations leave the observation dtype's range, raises
+:class:`~posc_env.errors.NonFiniteError` naming the copy, the agent and the time, before any
+result is returned (decoupled agents are never mixed: the error is raised for the first agent
+whose own numbers left the range).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium
+import numpy as np
+import scipy.sparse as sp
+
+from ..discretisation import consensus_exponential
+from ..engine import Engine
+from ..errors import NonFiniteError, ValidationError
+from ..topology import TIME_TOL, ExplicitSwitching, PeriodicSwitching
+from ..validation import Array
+from .buffers import BufferPool
+from .config import EnvConfig
+from .layout import Layout
+from .options import Overrides, parse_options, parse_seeds
+
+__all__ = ["Simulator"]
+
+# The reductions of the hot path, called without ndarray.min/max's Python wrapper.
+_min, _max, _add = np.minimum.reduce, np.maximum.reduce, np.add.reduce
+
+#: Generators with n0 * N up to this are stepped with one dense kron(e^{A0 h}, e^{-mu L h}).
+KRON_UP_TO = 256
+#: Size rules for the hot path, where a numpy call costs about a microsecond and a
+#: multiply-add or a copied element about a nanosecond (measured on the project's machine):
+#: the state update splits in two products when that saves this many multiply-adds per step,
+SPLIT_MIN_SAVING = 65536
+#: agent minima are taken run by run (``_build_min_plan``) with at most ``MIN_RUNS`` runs and
+#: at least ``RUNS_MIN_COPIES`` copies,
+MIN_RUNS = 8
+RUNS_MIN_COPIES = 128
+#: and staged observation rows closer than this many elements (rows x copies) are cast as one.
+STAGE_GAP = 4096
+#: Uniformisation: each sub-step has mu * s * max degree at most this, and the Poisson tail
+#: left out of the series is below ``UNIFORM_TAIL`` (relative).
+UNIFORM_RATE = 4.0
+UNIFORM_TAIL = 1e-18
+
+
+def _uniform_terms(c: float) -> int:
+    """Smallest K with P(Poisson(c) > K) < UNIFORM_TAIL."""
+    p = cdf = math.exp(-c)
+    k = 0
+    while 1.0 - cdf > UNIFORM_TAIL and k < 200:
+        k += 1
+        p *= c / k
+        cdf += p
+    return k + 1
+
+
+class Simulator:
+    """``num_envs`` copies of one env config, stepped together (see the module docstring).
+
+    Parameters
+    ----------
+    config : EnvConfig
+        The validated env arguments (:func:`posc_env.sim.config.make_config`).
+    num_envs : int
+        Number of copies E.
+    padded : bool
+        Observations as (E, N, obs_dim) padded with zeros (True, the vector env's), or as
+        (E, sum of sizes) with the agents' observations concatenated (False, the ParallelEnv's).
+    """
+
+    def __init__(self, config: EnvConfig, num_envs: int, padded: bool = True) -> None:
+        self.config = config
+        self.num_envs = E = num_envs
+        self.padded = padded
+        self.scenario = sc = config.scenario
+        self.disturbance = config.disturbance
+        self.dt = config.dt
+        self.layout = Layout(config)
+        self.engine = eng = Engine(sc, config.disturbance)
+        self.N = N = sc.n_agents
+        self.n0, self.l, self.q = sc.pattern.n0, sc.pattern.l, sc.agents[0].q
+        self.S, self.M = int(eng.n.sum()), int(eng.m.sum())
+        self._gen = config.generator
+        self._shared_schedule = isinstance(sc.switching, (PeriodicSwitching, ExplicitSwitching))
+        self._build_observation_map()
+        m = eng.m
+        self.act_dim = int(m.max()) if N else 0
+        self.action_mask = np.arange(self.act_dim)[None, :] < m[:, None]
+        self._u_pad = not bool(self.action_mask.all())
+        # Row of the stacked input u for each real action entry (padded layout, flattened).
+        self._u_cols = np.flatnonzero(self.action_mask.ravel())
+        self._u_agent = np.repeat(np.arange(N), m)
+
+        # Cached matrices of the common step length.
+        h = self.dt
+        self._mats = eng.agent_matrices(h)
+        self._P = eng.pattern_matrix(h)
+        self._products = self._plan_products(self._mats[0], self._mats[1])
+        self._C0 = sc.pattern.C0
+        self._sparse_graph = eng.sparse_graphs
+        self._Lneg = [eng.neighbour_matrix(g) for g in range(len(sc.graphs))]  # -L_g
+        if self._sparse_graph:  # no N x N matrix: uniformisation (_consensus_uniform)
+            self._K = [None] * len(sc.graphs)
+            self._G = []
+            self._uniform: dict[tuple[int, float], tuple[Any, float, int, int, float]] = {}
+        else:
+            self._G = [eng.generator_matrix(g, h) for g in range(len(sc.graphs))]
+            small = self.n0 * N <= KRON_UP_TO
+            self._K = [np.kron(self._P, G) if small else None for G in self._G]
+        self._output_products = self._plan_outputs()
+        self._deg = np.stack([g.degrees for g in sc.graphs], axis=1)  # (N, n_graphs)
+        self._build_min_plan()
+        self._finite_limit = self._observation_limit()
+        self._zero_ne = np.zeros((N, E))
+        self._zero_ne.setflags(write=False)
+        self._zero_eq = np.zeros((E, self.q))
+        self._zero_eq.setflags(write=False)
+        self._no_dead = np.zeros(E, dtype=bool)
+        self._no_dead.setflags(write=False)
+        self._noclip = np.zeros((N, E), dtype=bool)
+        self._noclip.setflags(write=False)
+        self._np_randoms: list[np.random.Generator | None] = [None] * E
+        self._np_random_seeds: list[Any] = [None] * E
+        self.ready = False
+
+    # --- layout --------------------------------------------------------------------------------
+
+    def _build_observation_map(self) -> None:
+        """Rows of the state/feature array ``Z`` and where each observation entry reads from.
+
+        ``Z`` (rows, E) holds, for every copy, the stacked state ``x``, the input ``u`` that
+        drives the next step (in two blocks around ``x``, see :meth:`_plan_products`), the
+        generator ``W`` (rows ``(j, i)``: component j of agent i), and what the observations
+        need: ``y``, ``C0 w_i`` and the neighbourhood terms. The observations are gathered from
+        a staging array of the observation dtype: the rows of ``Z`` they read (cast each step),
+        then the degrees (rewritten only when the graph changes) and a zero row for the padding.
+        """
+        lay, eng = self.layout, self.engine
+        N, n0, l, S, M = self.N, self.n0, self.l, self.S, self.M
+        blocks: dict[str, tuple[int, int]] = {}
+        r = 0
+        # Inputs of agents [0, h) before the states, those of [h, N) after (_plan_products).
+        self._split = h = self._agent_split()
+        M1 = int(eng.u_start[h])
+        sizes = [("u", M1), ("x", S), ("u2", M - M1)]
+        if self._gen:
+            sizes += [("w", n0 * N), ("c0w", l * N)]
+        sizes += [("y", N * l), ("nb", N * l)]
+        for key, size in sizes:
+            blocks[key] = (r, size)
+            r += size
+        self._blocks = blocks
+        self._sl = {k: slice(a, a + b) for k, (a, b) in blocks.items()}
+        self._n_rows = r
+        deg, zero = r, r + N  # staging-only rows, numbered after Z's
+        sizes_obs = lay.sizes
+        self.obs_dim = D = int(max(sizes_obs)) if N else 0
+        gidx = np.full((N, D), zero, dtype=np.intp)
+        rows_of: list[dict[str, Array]] = []
+        for i in range(N):
+            rows: dict[str, Array] = {
+                "x": blocks["x"][0] + np.arange(eng.x_start[i], eng.x_start[i + 1]),
+                "y": blocks["y"][0] + i * l + np.arange(l),
+                "neighbours": blocks["nb"][0] + i * l + np.arange(l),
+                "degree": np.array([deg + i]),
+            }
+            if self._gen:
+                rows["w"] = blocks["w"][0] + np.arange(n0) * N + i
+                rows["c0w"] = blocks["c0w"][0] + np.arange(l) * N + i
+            for key, sl in lay.slices(i).items():
+                gidx[i, sl] = rows[key]
+            rows_of.append(rows)
+        self._rows_of = rows_of
+        self._x_bounds = [(int(eng.x_start[i]), int(eng.x_start[i + 1])) for i in range(N)]
+        self.observation_mask = np.arange(D)[None, :] < np.asarray(sizes_obs)[:, None]
+        if not self.padded:  # the agents' observations back to back
+            gidx = gidx[self.observation_mask]
+        # Staging: spans of the Z rows read (a short gap of unread rows is cast along with its
+        # neighbours: one call instead of two), then the degrees and the zero row.
+        used = np.unique(gidx[gidx < r])
+        cuts = np.flatnonzero(np.diff(used) * self.num_envs > STAGE_GAP) + 1
+        bounds = zip(np.r_[0, cuts], np.r_[cuts, len(used)], strict=True)
+        stage_of = np.full(zero + 1, -1, dtype=np.intp)
+        self._stage_runs = []
+        n_used = 0
+        for a, b in bounds:
+            lo, hi = int(used[a]), int(used[b - 1]) + 1
+            stage_of[lo:hi] = n_used + np.arange(hi - lo)
+            self._stage_runs.append((slice(lo, hi), slice(n_used, n_used + hi - lo)))
+            n_used += hi - lo
+        stage_of[deg:] = n_used + np.arange(N + 1)
+        self._gidx = stage_of[gidx.ravel()]
+        self._stage = np.zeros((n_used + N + 1, self.num_envs), dtype=lay.dtype)
+        self._stage_deg = slice(n_used, n_used + N)
+        self._stage_graph: int | None = None  # the graph whose degrees the staging holds
+        # Per-step arrays, reused once the caller has let go of them (buffers.py).
+        self._zpool = BufferPool((r, self.num_envs), np.float64)
+        self._obs_pool = BufferPool((len(self._gidx), self.num_envs), lay.dtype)
+
+    def feature_rows(self, agent: int, part: str) -> Array:
+        """Rows of :meth:`features` holding ``part`` of agent ``agent``'s observation
+        (``"x"``, ``"y"``, ``"neighbours"``, and with the generator ``"w"`` and ``"c0w"``; the
+        degree is no row: it is ``scenario.graphs[infos["graph"]].degrees``)."""
+        rows = self._rows_of[agent]
+        if part == "degree" or part not in rows:
+            known = sorted(k for k in rows if k != "degree")
+            raise ValidationError(f"feature_rows: no rows for {part!r}; known parts: {known}")
+        return rows[part]
+
+    def _agent_split(self) -> int:
+        """The agent h at which the dense state update splits in two products (N: none)."""
+        eng = self.engine
+        if eng.sparse or self.N < 2:
+            return self.N
+        n, m = np.cumsum(eng.n)[:-1], np.cumsum(eng.m)[:-1]
+        S, M = self.S, self.M
+        cost = n * (m + n) + (S - n) * (M - m + S - n)  # multiply-adds per copy
+        h = int(np.argmin(cost))
+        saving = (S * (M + S) - cost[h]) * self.num_envs
+        return h + 1 if saving >= SPLIT_MIN_SAVING else self.N
+
+    def _plan_products(self, Ad: Any, Bd: Any) -> list[tuple[Any, slice, slice]]:
+        """``x+ = Ad x + Bd u`` as [(matrix, rows of Z read, rows of Z written)].
+
+        ``Ad`` and ``Bd`` are block diagonal (one block per agent). One stacked product
+        ``[Bd, Ad] @ [u; x]`` multiplies mostly zeros; with the inputs of agents [0, h) stored
+        before the states and those of [h, N) after them, each half is one product of its own
+        blocks, ``[Bd1, Ad1] @ [u1; x1]`` and ``[Ad2, Bd2] @ [x2; u2]``, about half the work,
+        and the stacked state stays one block of rows.
+        """
+        sl, eng = self._sl, self.engine
+        u, x, u2 = sl["u"], sl["x"], sl["u2"]
+        if self._split == self.N:
+            BA = sp.hstack([Bd, Ad], format="csr") if eng.sparse else np.hstack([Bd, Ad])
+            return [(BA, slice(u.start, x.stop), x)]
+        n1, m1 = int(eng.x_start[self._split]), u.stop - u.start
+        first = np.hstack([Bd[:n1, :m1], Ad[:n1, :n1]])
+        second = np.hstack([Ad[n1:, n1:], Bd[n1:, m1:]])
+        return [
+            (first, slice(u.start, x.start + n1), slice(x.start, x.start + n1)),
+            (second, slice(x.start + n1, u2.stop), slice(x.start + n1, x.stop)),
+        ]
+
+    def _plan_outputs(self) -> list[tuple[Any, slice, slice]]:
+        """``y = C x`` as [(block of C, rows of Z read, rows written)], split as the state
+        update (:meth:`_plan_products`); dense engines only."""
+        eng, sl = self.engine, self._sl
+        if eng.sparse:
+            return []
+        x, y = sl["x"], sl["y"]
+        if self._split == self.N:
+            return [(eng.C, x, y)]
+        n1, p1 = int(eng.x_start[self._split]), self._split * self.l
+        return [
+            (eng.C[:p1, :n1], slice(x.start, x.start + n1), slice(y.start, y.start + p1)),
+            (eng.C[p1:, n1:], slice(x.start + n1, x.stop), slice(y.start + p1, y.stop)),
+        ]
+
+    def _build_min_plan(self) -> None:
+        """How :meth:`_most_negative` reduces the state rows of each agent.
+
+        Consecutive agents of one order n hold consecutive rows: a run of k of them is a
+        (k, n, E) block, reduced in one call with no copy. With many runs (interleaved orders)
+        the rows are instead gathered, padded to the largest order by repeating each agent's
+        last row, and reduced over the first axis.
+        """
+        eng, N, E = self.engine, self.N, self.num_envs
+        st, n = eng.x_start, eng.n
+        cuts = np.r_[0, np.flatnonzero(np.diff(n)) + 1, N]
+        self._min_runs: list[tuple[slice, slice, tuple[int, int, int]]] | None = [
+            (slice(st[a], st[b]), slice(a, b), (b - a, int(n[a]), E))
+            for a, b in itertools.pairwise(cuts.tolist())
+        ]
+        if len(self._min_runs) > MIN_RUNS or E < RUNS_MIN_COPIES:
+            self._min_runs = None
+            nmax = int(n.max())
+            rows = np.minimum(st[:-1][None, :] + np.arange(nmax)[:, None], st[1:] - 1)
+            self._min_rows = rows.ravel()
+            self._min_shape = (nmax, N, E)
+            self._min_buf = np.empty((nmax * N, E))
+
+    def _most_negative(self, X: Array) -> Array:
+        """``min(0, smallest state component)`` of each agent: (N, E), a fresh array."""
+        if self._min_runs is None:
+            rows = np.take(X, self._min_rows, axis=0, out=self._min_buf, mode="clip")
+            return _min(rows.reshape(self._min_shape), axis=0, initial=0.0)
+        out = np.empty((self.N, self.num_envs))
+        for rows, agents, shape in self._min_runs:
+            _min(X[rows].reshape(shape), axis=1, out=out[agents], initial=0.0)
+        return out
+
+    # --- randomness ----------------------------------------------------------------------------
+
+    @property
+    def np_randoms(self) -> list[np.random.Generator]:
+        """One generator per copy (initial states, random switching), seeded by :meth:`reset`."""
+        for k, g in enumerate(self._np_randoms):
+            if g is None:
+                self._np_randoms[k], self._np_random_seeds[k] = gymnasium.utils.seeding.np_random()
+        return self._np_randoms  # type: ignore[return-value]
+
+    # --- episode -------------------------------------------------------------------------------
+
+    def reset(self, seed: Any = None, options: Any = None, per_copy: bool = True) -> None:
+        """Start a new episode in every copy.
+
+        ``seed``: None (keep each copy's generator; a fresh one the first time), an int (copy k
+        gets ``seed + k``) or, with ``per_copy``, a list of one seed per copy. ``options``:
+        ``{"x0": {agent: array}, "w0": {agent: array}}`` for all copies or, with ``per_copy``,
+        a list of one mapping per copy. Everything is checked before anything changes.
+        """
+        E = self.num_envs
+        seeds = parse_seeds(seed, E, per_copy)
+        opts = parse_options(
+            options, E, per_copy, self.layout.names, self.engine.x_start, self.scenario.w0
+        )
+        for k, s in enumerate(seeds):
+            if s is not None or self._np_randoms[k] is None:
+                self._np_randoms[k], self._np_random_seeds[k] = gymnasium.utils.seeding.np_random(s)
+        self._Z = np.zeros((self._n_rows, E))
+        self._x0 = np.empty((self.n0, E))
+        self._k = np.zeros(E, dtype=np.int64)
+        self._graph = np.zeros(E, dtype=np.intp)
+        self._next = np.zeros(E)
+        self._sched: list[Any] = [None] * E
+        self._clipped = self._noclip
+        self._new_episodes(np.arange(E), opts)
+        self._sync: int | None = 0
+        self._share_pattern()
+        self.ready = True
+        self._observe()
+
+    def restart(self, copies: Array) -> None:
+        """Start new episodes in ``copies`` (continuing their random streams, as ``reset()``
+        without a seed), keeping the arrays returned so far untouched."""
+        Z = self._zpool.take()  # results returned so far are views of the old one
+        np.copyto(Z, self._Z)
+        self._Z = Z
+        self._clipped = self._clipped.copy()
+        self._clipped[:, copies] = False
+        self._new_episodes(copies, [(None, None)] * self.num_envs)
+        k0 = int(self._k[0])
+        self._sync = k0 if bool((self._k == k0).all()) else None
+        self._share_pattern()
+        self._observe()
+
+    def _new_episodes(self, copies: Array, opts: Sequence[Overrides]) -> None:
+        """Draw new episodes for ``copies`` into ``Z`` (in place), in ``parallel_env.reset``'s
+        order: initial states, then the switching schedule."""
+        sc = self.scenario
+        lo, hi = sc.x0_range
+        S, Z = self.S, self._Z
+        w_default = np.array(sc.w0, dtype=float)
+        x0_default = w_default.mean(axis=0)
+        W3 = self._w3(Z) if self._gen else None
+        if self._x0.shape[1] != self.num_envs:  # shared: one column per copy again
+            self._x0 = np.repeat(self._x0, self.num_envs, axis=1)
+        xs = np.empty((S, len(copies)))
+        for j, c in enumerate(copies):
+            rng = self._np_randoms[c]
+            x = rng.uniform(lo, hi, size=S)
+            x_over, w_over = opts[c]
+            if x_over is not None:
+                x = np.where(np.isnan(x_over), x, x_over)
+            xs[:, j] = x
+            W = w_default if w_over is None else w_over
+            if W3 is not None:
+                W3[:, :, c] = W.T
+            self._x0[:, c] = x0_default if w_over is None else W.mean(axis=0)
+            sched = sc.switching.schedule(rng)
+            self._sched[c] = sched
+            self._graph[c] = sched.graph_at(0.0)
+            self._next[c] = sched.next_switch(0.0)
+        Z[self._sl["x"], copies] = xs
+        self._k[copies] = 0
+
+    def _share_pattern(self) -> None:
+        """Keep one pattern state column while every copy has the same one (copies in step
+        from one initial pattern state: the common case), and step it alone."""
+        x0 = self._x0
+        if self._sync is not None and x0.shape[1] > 1 and bool((x0 == x0[:, :1]).all()):
+            self._x0 = x0[:, :1].copy()
+
+    def _w3(self, Z: Array) -> Array:
+        """The generator block of ``Z`` as a (n0, N, E) view."""
+        return Z[self._sl["w"]].reshape(self.n0, self.N, self.num_envs)
+
+    @property
+    def observations(self) -> Array:
+        """The observations of the last step or reset: (E, N, obs_dim) padded, or
+        (E, sum of sizes) with ``padded=False``. Never modified after they are returned."""
+        return self._obs
+
+    @property
+    def rewards(self) -> Array:
+        """Rewards of the last step, (E, N)."""
+        return self._rewards
+
+    def advance(self) -> tuple[Array, Array]:
+        """Advance every copy by ``dt`` with the inputs last written (:meth:`put_actions` or
+        :meth:`put_inputs`).
+
+        Returns
+        -------
+        terminated, truncated : (E,) bool ndarray
+            Termination (``positivity="terminate"``) and truncation (``max_cycles``) of each
+            copy at the end of this step. Finished copies stay as they are until
+            :meth:`restart`; observations, rewards and infos are read from the properties.
+        """
+        if not self.ready:
+            raise ValidationError("step() called before reset()")
+        Zo = self._Z
+        Z = self._zpool.take()
+        X = Z[self._sl["x"]]
+        for mat, src, dst in self._products:
+            if self.engine.sparse:
+                Z[dst] = mat @ Zo[src]
+            else:
+                np.matmul(mat, Zo[src], out=Z[dst])
+        if not self.disturbance.is_zero:
+            self._disturb(Zo, X)
+        if self._gen:
+            self._step_generator(Zo, Z)
+        else:
+            self._update_graphs()
+        self._x0 = self._P @ self._x0
+        self._k += 1
+        if self._sync is not None:
+            self._sync += 1
+        self._Z = Z
+        dead = self._observe()
+        max_cycles = self.config.max_cycles
+        if self._sync is not None and dead is self._no_dead:  # the common step: no arrays
+            return dead, (np.ones(self.num_envs, dtype=bool) if self._sync >= max_cycles else dead)
+        if self._sync is not None:
+            trunc = np.full(self.num_envs, self._sync >= max_cycles) & ~dead
+        else:
+            trunc = (self._k >= max_cycles) & ~dead
+        return dead, trunc
+
+    # --- stepping pieces ------------------------------------------------------------------------
+
+    def put_actions(self, actions: Any) -> None:
+        """Check padded actions (E, N, act_dim) and hold them as the next step's inputs."""
+        self._put_actions(actions, self._Z)
+
+    def put_inputs(self, U: Array, who: Sequence[Any] | None = None) -> None:
+        """Check the stacked inputs ``U`` (M, E) float64 (clipped to the action bound, NaN or
+        infinite values refused naming the agent) and hold them as the next step's inputs.
+        ``who`` gives each agent's original action for the error message."""
+        b = self.config.action_bound
+        if _max(U, axis=None) <= b and _min(U, axis=None) >= -b:  # NaN fails both
+            self._set_inputs(self._Z, U)
+            self._clipped = self._noclip
+            return
+        self._clip_inputs(U.astype(np.float64), who)
+
+    def _clip_inputs(self, U: Array, who: Any) -> None:
+        """The slow path of the input check: name the first non-finite input, clip the rest."""
+        bad = ~np.isfinite(U)
+        if bad.any():
+            r, c = np.argwhere(bad)[0]
+            i = int(self._u_agent[r])
+            where = (
+                self.layout.names[i] if self.num_envs == 1 else f"copy {c}, {self.layout.names[i]}"
+            )
+            shown = (
+                U[self.engine.u_start[i] : self.engine.u_start[i + 1], c]
+                if who is None
+                else who(c, i)
+            )
+            raise ValidationError(f"{where}: action contains NaN or infinite values: {shown!r}")
+        b = self.config.action_bound
+        over = np.abs(U) > b
+        np.clip(U, -b, b, out=U)
+        self._set_inputs(self._Z, U)
+        self._clipped = np.logical_or.reduceat(over, self.engine.u_start[:-1], axis=0)
+
+    def _put_actions(self, actions: Any, Z: Array) -> None:
+        """Check the actions and write the clipped inputs into the ``u`` rows of ``Z``."""
+        E, N, D = self.num_envs, self.N, self.act_dim
+        try:
+            a = np.asarray(actions)
+        except (TypeError, ValueError):
+            raise ValidationError(f"actions are not numeric: {actions!r}") from None
+        if a.shape != (E, N, D):
+            raise ValidationError(
+                f"actions have shape {a.shape}; expected (num_envs, N, act_dim) = ({E}, {N}, {D})"
+            )
+        if a.dtype.kind not in "fiub":
+            try:
+                a = a.astype(np.float64)
+            except (TypeError, ValueError):
+                raise ValidationError(f"actions are not numeric (dtype {a.dtype})") from None
+        flat = a.reshape(E, N * D)
+        if self._u_pad:
+            flat = flat[:, self._u_cols]
+        b = self.config.action_bound
+        if _max(flat, axis=None) <= b and _min(flat, axis=None) >= -b:  # NaN fails both
+            self._set_inputs(Z, flat.T)
+            self._clipped = self._noclip
+            return
+        self._clip_inputs(flat.T.astype(np.float64), lambda c, i: a[c, i, : self.engine.m[i]])
+
+    def _set_inputs(self, Z: Array, U: Array) -> None:
+        """Write the stacked inputs ``U`` (M, E) into their two blocks of ``Z``."""
+        u, u2 = self._sl["u"], self._sl["u2"]
+        m1 = u.stop - u.start
+        np.copyto(Z[u], U[:m1])
+        if u2.stop > u2.start:
+            np.copyto(Z[u2], U[m1:])
+
+    def _inputs(self, Z: Array) -> Array:
+        """The stacked inputs (M, E) held in ``Z``."""
+        u, u2 = self._sl["u"], self._sl["u2"]
+        return np.concatenate([Z[u], Z[u2]]) if u2.stop > u2.start else Z[u]
+
+    def _groups(self) -> list[tuple[int, Any]]:
+        """Copies that share their step index: [(k, columns)] (columns None = all)."""
+        if self._sync is not None:
+            return [(self._sync, None)]
+        ks, inv = np.unique(self._k, return_inverse=True)
+        return [(int(kv), np.flatnonzero(inv == j)) for j, kv in enumerate(ks)]
+
+    def _disturb(self, Zo: Array, X: Array) -> None:
+        """Add the disturbance integral over the step to ``X`` (in place); a step with a
+        disturbance breakpoint inside is redone piece by piece (``Engine.step_agents``)."""
+        h = self.dt
+        dist = self.disturbance
+        for kv, cols in self._groups():
+            t = kv * h
+            cuts = dist.breakpoints(t, t + h)
+            if not cuts:
+                v = self.engine.disturbance_effect(t, t + h, self._mats)
+                if cols is None:
+                    X += v[:, None]
+                else:
+                    X[:, cols] += v[:, None]
+                continue
+            # A breakpoint inside the step: redo these copies piece by piece.
+            sel = slice(None) if cols is None else cols
+            x = Zo[self._sl["x"]][:, sel]
+            X[:, sel] = self.engine.step_agents(x, self._inputs(Zo)[:, sel], t, h, cuts)
+
+    def _pieces(self, sched: Any, t: float) -> list[tuple[int, float]]:
+        """The (graph, length) pieces of [t, t + dt], cut at the schedule's switching instants."""
+        end = t + self.dt
+        tol = TIME_TOL * max(1.0, abs(end))
+        out = []
+        a = t
+        while end - a > tol:
+            nxt = sched.next_switch(a)
+            b = end if nxt >= end - tol else nxt
+            out.append((sched.graph_at(a), b - a))
+            a = b
+        return out
+
+    def _apply_generator(self, Wc: Array, g: int, s: float, out: Array | None = None) -> Array:
+        """``e^{-mu L_g s} W e^{A0^T s}`` in the (n0, N, copies) layout."""
+        n0 = self.n0
+        K = self._K[g] if s == self.dt else None
+        if K is not None:  # small: one product with kron(e^{A0 s}, e^{-mu L s})
+            W2 = Wc.reshape(n0 * self.N, -1)
+            if out is None:
+                return (K @ W2).reshape(Wc.shape)
+            np.matmul(K, W2, out=out.reshape(W2.shape))
+            return out
+        eng = self.engine
+        P = self._P if s == self.dt else eng.pattern_matrix(s)
+        if self._sparse_graph:
+            GW = self._consensus_uniform(Wc, g, s)
+        elif s == self.dt:
+            GW = np.matmul(self._G[g], Wc)
+        else:  # a piece cut by a switching instant
+            GW = np.matmul(consensus_exponential(eng.graphs[g].laplacian, eng.mu, s), Wc)
+        if out is None:
+            return (P @ GW.reshape(n0, -1)).reshape(GW.shape)
+        np.matmul(P, GW.reshape(n0, -1), out=out.reshape(n0, -1))
+        return out
+
+    def _consensus_uniform(self, Wc: Array, g: int, s: float) -> Array:
+        """``e^{-mu L_g s}`` applied to every (N, .) slice of ``Wc`` by uniformisation.
+
+        With ``d`` the largest degree, ``e^{-mu s L} = e^{-c} e^{mu s (d I - L)}``,
+        ``c = mu s d``, and ``d I - L >= 0``: the Taylor series has nonnegative terms only (no
+        cancellation, the result stays nonnegative) and is cut where the Poisson(c) tail is
+        below ``UNIFORM_TAIL``; long pieces are split so that ``c <= UNIFORM_RATE``. Cost: a
+        few sparse products with the Laplacian's nonzeros, no N x N matrix.
+        """
+        key = (g, round(s, 12))
+        plan = self._uniform.get(key)
+        if plan is None:
+            Ln = self._Lneg[g]  # -L, CSR
+            d = float(-Ln.diagonal().min()) if self.N > 1 else 0.0
+            mu = self.engine.mu
+            pieces = max(1, math.ceil(mu * s * d / UNIFORM_RATE))
+            r = mu * s / pieces
+            M = (Ln + sp.identity(self.N, format="csr") * d).tocsr()  # d I - L >= 0
+            plan = (M, r, pieces, _uniform_terms(r * d), math.exp(-r * d))
+            self._uniform[key] = plan
+        M, r, pieces, terms, scale = plan
+        n0, N = self.n0, self.N
+        T = np.ascontiguousarray(Wc.transpose(1, 0, 2)).reshape(N, -1)  # (N, n0 * copies)
+        for _ in range(pieces):
+            acc = T.copy()
+            term = T
+            for k in range(1, terms):
+                term = M @ term
+                term *= r / k
+                acc += term
+            T = acc
+            T *= scale
+        return np.ascontiguousarray(T.reshape(N, n0, -1).transpose(1, 0, 2))
+
+    def _step_generator(self, Zo: Array, Z: Array) -> None:
+        """Advance W from ``Zo`` into ``Z``, splitting at switching instants."""
+        h = self.dt
+        W = self._w3(Zo)
+        Wn = self._w3(Z)
+        if self._sync is not None and self._shared_schedule:
+            # Every copy has the same schedule and time: one plan for all.
+            t = self._sync * h
+            end = t + h
+            tol = TIME_TOL * max(1.0, abs(end))
+            nxt = float(self._next[0])
+            if nxt >= end - tol:
+                self._apply_generator(W, int(self._graph[0]), h, out=Wn)
+            else:
+                for g, s in self._pieces(self._sched[0], t):
+                    W = self._apply_generator(W, g, s)
+                Wn[...] = W
+            if nxt <= end + tol:
+                sched = self._sched[0]
+                t_new = (self._sync + 1) * h
+                self._graph[:] = sched.graph_at(t_new)
+                self._next[:] = sched.next_switch(t_new)
+            return
+        t = self._k * h
+        end = t + h
+        tol = TIME_TOL * np.maximum(1.0, np.abs(end))
+        inner = self._next < end - tol
+        crossing = self._next <= end + tol
+        graphs = self._graph
+        if not inner.any() and graphs.min() == graphs.max():
+            self._apply_generator(W, int(graphs[0]), h, out=Wn)
+        else:
+            plain = ~inner
+            for g in np.unique(graphs[plain]):
+                cols = np.flatnonzero(plain & (graphs == g))
+                Wn[:, :, cols] = self._apply_generator(W[:, :, cols], int(g), h)
+            for _, cols in self._crossing_groups(np.flatnonzero(inner)):
+                Wc = W[:, :, cols]
+                for g, s in self._pieces(self._sched[cols[0]], float(t[cols[0]])):
+                    Wc = self._apply_generator(Wc, g, s)
+                Wn[:, :, cols] = Wc
+        if crossing.any():
+            self._advance_graphs(np.flatnonzero(crossing))
+
+    def _crossing_groups(self, copies: Array) -> list[tuple[int, Array]]:
+        """Copies with identical schedules and times step alike (deterministic switching)."""
+        if not len(copies):
+            return []
+        if not self._shared_schedule:
+            return [(int(c), np.array([c])) for c in copies]
+        ks = self._k[copies]
+        return [(int(kv), copies[ks == kv]) for kv in np.unique(ks)]
+
+    def _advance_graphs(self, copies: Array) -> None:
+        """Active graph and next switch at the end of the step for ``copies``."""
+        h = self.dt
+        for _, cols in self._crossing_groups(copies):
+            sched = self._sched[cols[0]]
+            t_new = float((self._k[cols[0]] + 1) * h)
+            self._graph[cols] = sched.graph_at(t_new)
+            self._next[cols] = sched.next_switch(t_new)
+
+    def _update_graphs(self) -> None:
+        """Without a generator only the active graph moves."""
+        h = self.dt
+        end = (self._k + 1) * h
+        tol = TIME_TOL * np.maximum(1.0, np.abs(end))
+        crossing = self._next <= end + tol
+        if crossing.any():
+            self._advance_graphs(np.flatnonzero(crossing))
+
+    # --- observations ---------------------------------------------------------------------------
+
+    def _observe(self) -> Array:
+        """Fill the observation rows of ``Z``, gather the observations, compute the rewards
+        (E, N) and check that all is finite; returns the terminated flags (E,) of all copies."""
+        eng, Z, sl = self.engine, self._Z, self._sl
+        E, N, l = self.num_envs, self.N, self.l
+        X = Z[sl["x"]]
+        Y = Z[sl["y"]]
+        nb = Z[sl["nb"]]
+        graphs = self._graph
+        # Copies in step with one deterministic schedule share their graph.
+        uniform = (self._sync is not None and self._shared_schedule) or (
+            graphs.min() == graphs.max()
+        )
+        g = int(graphs[0])
+        if eng.sparse:
+            Y[...] = eng.C @ X
+        else:  # C is block diagonal: the two halves of the state update
+            for Cg, xs, ys in self._output_products:
+                np.matmul(Cg, Z[xs], out=Z[ys])
+        y0 = self._C0 @ self._x0  # (l, E), or (l, 1) when shared
+        if self._gen:
+            np.matmul(self._C0, Z[sl["w"]].reshape(self.n0, -1), out=Z[sl["c0w"]].reshape(l, -1))
+        if uniform:
+            if self._sparse_graph:
+                nb[...] = (self._Lneg[g] @ Y.reshape(N, l * E)).reshape(N * l, E)
+            else:
+                np.matmul(self._Lneg[g], Y.reshape(N, l * E), out=nb.reshape(N, l * E))
+        else:
+            Yg = Y.reshape(N, l, E)
+            nb3 = nb.reshape(N, l, E)
+            for g in np.unique(graphs):
+                cols = np.flatnonzero(graphs == g)
+                part = self._Lneg[g] @ Yg[:, :, cols].reshape(N, -1)
+                nb3[:, :, cols] = part.reshape(N, l, len(cols))
+        stage = self._stage
+        for rows, srows in self._stage_runs:
+            np.copyto(stage[srows], Z[rows])
+        if not uniform:
+            stage[self._stage_deg] = self._deg[:, graphs]
+            self._stage_graph = None
+        elif self._stage_graph != g:
+            stage[self._stage_deg] = self._deg[:, g : g + 1]
+            self._stage_graph = g
+        # Gather (indices valid by construction: mode="clip" skips the check); the
+        # observations are a transposed view of a pooled array.
+        gathered = np.take(stage, self._gidx, axis=0, out=self._obs_pool.take(), mode="clip")
+        self._obs = gathered.T.reshape(E, N, self.obs_dim) if self.padded else gathered.T
+        err = Y.reshape(N, l, E) - y0[None]
+        if l == 1:
+            r = err[:, 0, :] ** 2
+        else:
+            r = (err * err).sum(axis=1)
+        lo = _min(X, axis=None)
+        if lo >= 0.0:
+            viol = self._zero_ne
+            dead = self._no_dead
+        else:
+            m = self._most_negative(X)  # -v_i
+            v2 = m * m
+            viol = np.subtract(0.0, m, out=m)  # v_i = max(-min x, 0), +0.0 where none
+            if self.config.positivity == "terminate":
+                dead = (viol > self.config.positivity_tol).any(axis=0)
+            else:
+                dead = self._no_dead
+            v2 *= self.config.positivity_weight
+            r += v2
+        r *= -self.dt  # bitwise -(|e|^2 + weight v^2) dt, as the ParallelEnv
+        lim = self._finite_limit
+        if not (lo >= -lim and _max(X, axis=None) <= lim and math.isfinite(_add(r, axis=None))):
+            self._raise_non_finite(X, r)
+        self._rewards = r.T
+        self._last = (X, Y, err, y0, viol)
+        return dead
+
+    def _observation_limit(self) -> float:
+        """The largest |state| for which outputs, neighbour terms and observations stay
+        within the observation dtype's range (a margin of 10 beyond the products' growth)."""
+        C = self.engine.C
+        rows = abs(C).sum(axis=1) if not sp.issparse(C) else abs(C).sum(axis=1).A1
+        gain = max(1.0, float(np.max(rows, initial=0.0)))
+        spread = 1.0 + 2.0 * float(self._deg.max(initial=0.0))
+        return float(np.finfo(self.layout.dtype).max) / (10.0 * gain * spread)
+
+    def _raise_non_finite(self, X: Array, r: Array) -> None:
+        """Name the first copy and agent whose own state or reward left float range."""
+        st, lim = self.engine.x_start, self._finite_limit
+        with np.errstate(all="ignore"):
+            bad_x = ~(np.abs(X) <= lim)
+            bad_r = ~np.isfinite(r)
+        for c in range(self.num_envs):
+            for i, name in enumerate(self.layout.names):
+                xi = X[st[i] : st[i + 1], c]
+                if bad_x[st[i] : st[i + 1], c].any() or bad_r[i, c]:
+                    where = name if self.num_envs == 1 else f"copy {c}, {name}"
+                    t = float(self._k[c]) * self.dt
+                    raise NonFiniteError(
+                        f"{where}: the simulation left float range at t = {t:g} s (state "
+                        f"{xi!r}, limit {lim:.3g} for {self.layout.dtype.name} observations); "
+                        "the agent is unstable or its matrices too large for this horizon: "
+                        "use a shorter episode, a smaller dt or obs_dtype='float64'"
+                    )
+        raise NonFiniteError(  # pragma: no cover - the checks above found the reason
+            f"the simulation left float range at step {int(self._k.max())}"
+        )
+
+    def infos(self) -> dict[str, Any]:
+        """The batched infos of the last step (see :mod:`posc_env.vector.env`)."""
+        X, Y, err, y0, viol = self._last
+        E, N, l, h = self.num_envs, self.N, self.l, self.dt
+        if self._sync is not None:
+            t = np.empty(E)
+            t.fill(self._sync * h)
+            if self.disturbance.is_zero:
+                d = self._zero_eq
+            else:
+                d = np.broadcast_to(self.disturbance(self._sync * h), (E, self.q))
+        else:
+            t = self._k * h
+            ks, inv = np.unique(self._k, return_inverse=True)
+            d = np.stack([self.disturbance(kv * h) for kv in ks])[inv.ravel()]
+        infos = {
+            "t": t,
+            "y": Y.reshape(N, l, E).transpose(2, 0, 1),
+            "y0": y0.T if y0.shape[1] == E else np.repeat(y0.T, E, axis=0),
+            "e": err.transpose(2, 0, 1),
+            "d": d,
+            "graph": self._graph.copy(),
+            "positivity_violation": viol.T,
+            "action_clipped": self._clipped.T,
+        }
+        if self.config.infos == "full":
+            infos["x"] = X.T
+        return infos
+
+    def agent_infos(self, full: bool | None = None) -> dict[str, dict[str, Any]]:
+        """Copy 0's infos of the last step as the ParallelEnv's ``{agent: {key: value}}``
+        (with ``"x"`` if ``full``; default: the config's ``infos`` mode)."""
+        X, Y, err, y0, viol = self._last
+        t = float(self._k[0]) * self.dt
+        g = int(self._graph[0])
+        d = np.array(self.disturbance(t), dtype=float)  # writable, shared by all agents
+        y0 = y0[:, 0]
+        l = self.l
+        ys = Y.reshape(self.N, l)
+        es = err[:, :, 0]
+        v = viol[:, 0].tolist()
+        c = self._clipped[:, 0].tolist()
+        if full or (full is None and self.config.infos == "full"):
+            xs = [X[s:e, 0] for s, e in self._x_bounds]
+            return {
+                a: {
+                    "t": t,
+                    "x": xi,
+                    "y": yi,
+                    "y0": y0,
+                    "e": ei,
+                    "d": d,
+                    "graph": g,
+                    "positivity_violation": vi,
+                    "action_clipped": ci,
+                }
+                for a, xi, yi, ei, vi, ci in zip(self.layout.names, xs, ys, es, v, c, strict=True)
+            }
+        return {
+            a: {
+                "t": t,
+                "y": yi,
+                "y0": y0,
+                "e": ei,
+                "d": d,
+                "graph": g,
+                "positivity_violation": vi,
+                "action_clipped": ci,
+            }
+            for a, yi, ei, vi, ci in zip(self.layout.names, ys, es, v, c, strict=True)
+        }
+
+    def state_vector(self, copy: int = 0) -> Array:
+        """``[x_1 .. x_N, w_1 .. w_N (generator), y0(t), t]`` of one copy (the ParallelEnv's
+        ``state()``), in the observation dtype."""
+        X, _, _, y0, _ = self._last
+        parts = [X[:, copy]]
+        if self._gen:
+            parts.append(self._w3(self._Z)[:, :, copy].T.ravel())
+        parts += [y0[:, min(copy, y0.shape[1] - 1)], [float(self._k[copy]) * self.dt]]
+        return np.concatenate(parts).astype(self.layout.dtype)
+
+    def agent_state(self, copy: int, agent: int) -> Array:
+        """The true state ``x_i`` of one agent in one copy (a copy of it)."""
+        s, e = self._x_bounds[agent]
+        return self._Z[self._sl["x"]][s:e, copy].copy()
+
+    def features(self) -> Array:
+        """The internal (rows, E) array of the last step: state, input, generator, outputs,
+        ``C0 w_i`` and neighbour terms as rows (:meth:`feature_rows`); adapters and the shield
+        read their own rows from it. Read only (it is the simulator's own state)."""
+        return self._Z
