@@ -51,9 +51,7 @@ def algebraic_connectivity(graph: Graph | Any) -> float:
     -------
     float
     """
-    if isinstance(graph, Graph):
-        return graph.lambda2()
-    return laplacian_lambda2(graph if scipy.sparse.issparse(graph) else np.asarray(graph, float))
+    return graph.lambda2() if isinstance(graph, Graph) else laplacian_lambda2(_laplacian(graph))
 
 
 def lambda2_lower_bound(graph: Graph | Any) -> float:
@@ -67,7 +65,7 @@ def lambda2_lower_bound(graph: Graph | Any) -> float:
     Parameters
     ----------
     graph : Graph, (N, N) array_like or scipy sparse matrix
-        A graph, or its symmetric Laplacian.
+        As in :func:`algebraic_connectivity`.
 
     Returns
     -------
@@ -75,9 +73,12 @@ def lambda2_lower_bound(graph: Graph | Any) -> float:
     """
     if isinstance(graph, Graph):
         return graph.lambda2_certificate().lower
-    return certify_lambda2(
-        graph if scipy.sparse.issparse(graph) else np.asarray(graph, float)
-    ).lower
+    return certify_lambda2(_laplacian(graph)).lower
+
+
+def _laplacian(L: Any) -> Any:
+    """A Laplacian given as a scipy sparse matrix (kept) or array_like (as float)."""
+    return L if scipy.sparse.issparse(L) else np.asarray(L, dtype=float)
 
 
 def lemma1_bound(A0: Any, graphs: Sequence[Graph | Any] | None = None, *, lambdas: Any = None):
