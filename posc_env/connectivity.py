@@ -221,11 +221,7 @@ def inertia_error(L: Any, sigma: float) -> float | None:
     # rounding is added below as 2u (|U| + |D L_f^T|)).
     row_U = _abs_sums(Ur)
     row_DLt = np.abs(d) * _abs_sums(Lc)  # |D L^T| 1: d_i times column i of L
-    if np.array_equal(Ur.indptr, Lc.indptr) and np.array_equal(Ur.indices, Lc.indices):
-        Ur.data -= np.repeat(d, np.diff(Lc.indptr)) * Lc.data  # same pattern: in place
-        row_F = _abs_sums(Ur)
-    else:
-        row_F = _abs_sums((Ur - scipy.sparse.diags(d) @ Lc.T).tocsr())
+    row_F = _asymmetry_row_sums(Ur, Lc, d)  # overwrites Ur
     del Ur
     Lc.data = np.abs(Lc.data)
     n_u = N * _U
@@ -245,6 +241,16 @@ def _symmetric_lu(A: Any) -> Any:
         diag_pivot_thresh=0.0,
         options={"SymmetricMode": True},
     )
+
+
+def _asymmetry_row_sums(Ur: Any, Lc: Any, d: Any) -> Any:
+    """``|U - D L^T| 1`` from ``U`` as CSR and ``L`` as CSC, both with sorted indices: row ``i``
+    of ``U`` against column ``i`` of ``L``. When the two patterns agree (SuperLU's symmetric
+    mode), in place in ``Ur.data``; otherwise by a sparse subtraction."""
+    if np.array_equal(Ur.indptr, Lc.indptr) and np.array_equal(Ur.indices, Lc.indices):
+        Ur.data -= np.repeat(d, np.diff(Lc.indptr)) * Lc.data
+        return _abs_sums(Ur)
+    return _abs_sums((Ur - scipy.sparse.diags(d) @ Lc.T).tocsr())
 
 
 def _abs_sums(M: Any) -> Any:

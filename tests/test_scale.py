@@ -115,3 +115,26 @@ def test_design_refuses_when_nothing_can_be_proven(monkeypatch):
     fake = type("S", (), {"graphs": [g]})()
     with pytest.raises(DesignError, match=r"graphs\[0\]: no proven lower bound on lambda_2"):
         check_graphs(fake)
+
+
+def test_asymmetry_of_the_factors_with_equal_and_different_patterns():
+    rng = np.random.default_rng(0)
+    n = 30
+    L = np.tril(rng.normal(size=(n, n)) * (rng.random((n, n)) < 0.3), -1) + np.eye(n)
+    d = rng.normal(size=n)
+    Lt = L.T != 0
+    U = np.diag(d) @ L.T + np.where(Lt, rng.normal(size=(n, n)) * 1e-12, 0.0)  # U ~ D L^T
+    U[np.arange(n), np.arange(n)] = d
+    i, j = next((i, j) for i in range(n) for j in range(i + 1, n) if not Lt[i, j])
+    for same in (True, False):  # False: U has an entry where L^T has none
+        Ux = U.copy()
+        if not same:
+            Ux[i, j] = 3e-9
+        want = np.abs(Ux - np.diag(d) @ L.T).sum(axis=1)
+        Ur, Lc = scipy.sparse.csr_matrix(Ux), scipy.sparse.csc_matrix(L)
+        Ur.sort_indices()
+        Lc.sort_indices()
+        data = Ur.data.copy()
+        got = connectivity._asymmetry_row_sums(Ur, Lc, d)
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-300)
+        assert (not np.array_equal(Ur.data, data)) == same  # in place only for equal patterns
