@@ -321,6 +321,8 @@ FIELD_WORDS = (
 )
 
 hostile_numbers = st.one_of(
+    st.floats(0.0, 10.0),  # plausible values: many specs stay valid and are then run
+    st.floats(1e20, 1e300),  # finite but huge gains: overflow in the simulation, not the input
     st.floats(allow_nan=True, allow_infinity=True),
     st.integers(-(10**400), 10**400),
     st.sampled_from(
