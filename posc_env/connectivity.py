@@ -31,8 +31,11 @@ sparse factorisation, at ``sigma`` just below the computed ``lambda_2``:
    ``lambda_2(L) > sigma - ||E||_2 - u max_i |A_ii|``.
 
 The returned ``lower`` is that number, rounded down. What is assumed: IEEE-754 double arithmetic
-with round to nearest and no underflow (the pivots are checked to be normal numbers), and that
-SuperLU computes its factors by Gaussian elimination (any blocking or order of summation).
+with round to nearest and no underflow (Higham's standard model; the pivots are checked to be
+normal numbers), and that SuperLU computes its factors by Gaussian elimination, in any blocking
+or order of summation, with at most one extra rounding per multiplier (a division done as a
+product with a reciprocal); ``gamma_N`` covers that, every inner product having fewer than N
+terms. The 1 % inflation covers the rounding of the bound's own sums and products.
 Nothing is estimated: when a step fails (a wrong estimate, a row exchange, a zero pivot, a
 large error term), the shift is lowered and the check repeated; when no shift works,
 ``lower = 0`` (nothing proven).
@@ -40,9 +43,9 @@ large error term), the shift is lowered and the check repeated; when no shift wo
 Cost: one sparse LU of ``L - sigma I`` for the certificate and one of ``L + tau I`` for the
 estimate (a fill-reducing minimum-degree ordering; shift-invert Lanczos around ``-tau``), both
 sparse, no N x N matrix. For the random scenarios' graphs (a spanning tree plus ``N / 2``
-random edges) the factors hold about 12 N entries at N = 1000 and 80 N at N = 10,000: time
-and memory grow faster than N (an expander has no small separators), but stay below a second
-and a few tens of MB up to 10,000 agents.
+random edges) the two factors hold about 25 N entries at N = 1000 and 165 N at N = 10,000
+(about N^2 / 60: an expander has no small separators), so time and memory grow faster than N:
+about a second and 20 MB a graph at N = 10,000, ten seconds at 20,000, on a shared 2-core machine.
 """
 
 from __future__ import annotations
@@ -228,7 +231,7 @@ def inertia_error(L: Any, sigma: float) -> float | None:
     gamma = n_u / (1.0 - n_u)
     term_dA = gamma * float((Lc @ row_U).max())
     term_LF = float((Lc @ (row_F + 2.0 * _U * (row_U + row_DLt))).max())
-    error = 1.01 * (term_dA + term_LF) + shift_rounding
+    error = 1.01 * (term_dA + term_LF + shift_rounding)
     return error if math.isfinite(error) else None
 
 

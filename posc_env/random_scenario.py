@@ -46,7 +46,7 @@ Bounded work.
     Every argument is checked, by type and range, before anything is built: the work and memory
     are at most linear in ``n_agents * max(orders)^2`` and ``n_agents * (1 + extra_edges) *
     n_graphs``, apart from the certificate's factorisation, whose fill grows about like N^2 for
-    these graphs (0.2 s and 20 MB a graph at N = 10,000), hence ``MAX_AGENTS``.
+    these graphs (about 1 s and 20 MB a graph at N = 10,000), hence ``MAX_AGENTS``.
 """
 
 from __future__ import annotations
@@ -71,7 +71,8 @@ from .validation import (
 )
 
 #: Most agents :func:`random_scenario` builds (the lambda_2 certificate's factorisation of these
-#: expander-like graphs fills about N^2 / 6000 entries: 70 MB and several seconds at 20,000).
+#: expander-like graphs fills about N^2 / 60 entries: 75 MB and about ten seconds a graph at
+#: 20,000, growing like N^3 in time beyond).
 MAX_AGENTS = 20_000
 #: Largest agent order, input, output and disturbance size, and pattern order.
 MAX_SIZE = 32

@@ -138,3 +138,19 @@ def test_asymmetry_of_the_factors_with_equal_and_different_patterns():
         got = connectivity._asymmetry_row_sums(Ur, Lc, d)
         np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-300)
         assert (not np.array_equal(Ur.data, data)) == same  # in place only for equal patterns
+
+
+def test_superlu_factors_obey_the_error_model_the_proof_assumes():
+    """Conventions behind step 2 of the proof: SuperLU factors P^T A P (no scaling, a symmetric
+    permutation) and its residual lies within gamma_N |L| |U| entrywise."""
+    g = _graph("random-1000")
+    L = g.sparse_laplacian().tocsc()
+    N = L.shape[0]
+    A = (L - 0.5 * g.lambda2() * scipy.sparse.identity(N)).tocsc()
+    lu = connectivity._symmetric_lu(A)
+    assert np.array_equal(lu.perm_r, lu.perm_c)
+    P = scipy.sparse.csc_matrix((np.ones(N), (np.arange(N), lu.perm_c)), shape=(N, N))
+    R = (lu.L @ lu.U - P.T @ A @ P).toarray()
+    u = 2.0**-53
+    bound = (N * u / (1 - N * u)) * (abs(lu.L) @ abs(lu.U)).toarray()
+    assert np.all(np.abs(R) <= bound) and np.abs(R).max() > 0
