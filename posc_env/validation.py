@@ -59,6 +59,11 @@ def _describe(value: Any) -> str:
     return f"{text} ({type(value).__name__})"
 
 
+def _short(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
 def _int_repr(value: int) -> str:
     digits = value.bit_length() * math.log10(2)
     return str(value) if digits < 30 else f"an integer of about 10^{int(digits)}"
@@ -298,13 +303,15 @@ def check_keys(
     if unknown:
         names = sorted(allowed)
         hints = []
-        for k in unknown:
-            near = difflib.get_close_matches(str(k), names, n=1, cutoff=0.5)
-            near = near or [a for a in names if a.lower() == str(k).lower()]
+        for k in unknown[:10]:
+            key = str(k)
+            near = [] if len(key) > 40 else difflib.get_close_matches(key, names, n=1, cutoff=0.5)
+            near = near or [a for a in names if a.lower() == key.lower()]
             if near:
-                hints.append(f"{near[0]!r} for {k!r}" if len(unknown) > 1 else repr(near[0]))
+                hints.append(f"{near[0]!r} for {_short(k)}" if len(unknown) > 1 else repr(near[0]))
         hint = f" (did you mean {', '.join(hints)}?)" if hints else ""
-        listed = "[" + ", ".join(repr(k) for k in unknown) + "]"
+        more = f", ... ({len(unknown)} in all)" if len(unknown) > 10 else ""
+        listed = "[" + ", ".join(_short(k) for k in unknown[:10]) + more + "]"
         raise ValidationError(
             f"{where}: unknown field(s) {listed}{context}{hint}; allowed: {', '.join(names)}"
         )

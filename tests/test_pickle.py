@@ -138,6 +138,15 @@ def test_sb3_policies_and_normalizer_round_trip(how):
 
     single = SingleAgentPolicy(pol.model, 20.0, pol.normalizer)
     ROUND_TRIPS[how](IndependentPolicy({"agent_1": single}))
+    from posc_env.sb3 import SharedPolicyVecEnv
+
+    vec = SharedPolicyVecEnv([posc_env.parallel_env(dt=0.4, max_cycles=5)])
+    vec.seed(1)
+    vec.reset()
+    vec_back = ROUND_TRIPS[how](vec)
+    act = np.full((vec.num_envs, 1), 0.2, dtype=np.float32)
+    for x, y in zip(vec.step(act)[:3], vec_back.step(act)[:3], strict=True):
+        np.testing.assert_array_equal(x, y)
     view = AgentView(posc_env.parallel_env(dt=0.4, max_cycles=5), "agent_1")
     view.reset(seed=2)
     view_back = ROUND_TRIPS[how](view)
