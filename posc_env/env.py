@@ -372,14 +372,11 @@ class PositiveConsensusEnv(ParallelEnv):
             )
         vals = [actions[a] for a in self.possible_agents]
         # Fast path: every action already an array of the right shape.
-        if all(
-            type(v) is np.ndarray and v.shape == s
-            for v, s in zip(vals, self._act_shapes, strict=True)
-        ):
-            try:
+        try:
+            if [v.shape for v in vals] == self._act_shapes:
                 return np.concatenate(vals, dtype=np.float64)[:, None]
-            except (TypeError, ValueError):
-                pass
+        except (AttributeError, TypeError, ValueError):
+            pass
         return np.concatenate(
             [
                 self._one_action(a, v, s)

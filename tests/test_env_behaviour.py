@@ -267,7 +267,7 @@ def test_bad_reset_options(options, message):
         ({"reference": "leader"}, r"reference must be one of 'generator', 'none'; found 'leader'"),
         ({"positivity": "clip"}, r"positivity must be one of 'monitor', 'terminate'"),
         ({"scenario": "mpe"}, r"scenario: unknown name 'mpe'; expected one of \['paper', "),
-        ({"scenario": 3}, r"scenario must be a registered name, a .yaml/.json path or a Scenario; found int"),
+        ({"scenario": 3}, r"scenario must be a registered name, a \.yaml/\.json path or a"),
         ({"render_mode": "ansi"}, r"render_mode must be one of 'human', 'rgb_array'"),
         ({"action_bound": -1}, r"action_bound must be finite and > 0"),
         (

@@ -61,6 +61,11 @@ MIN_RUNS = 8
 RUNS_MIN_COPIES = 128
 #: and staged observation rows closer than this many elements (rows x copies) are cast as one.
 STAGE_GAP = 4096
+#: Small problems (few copies of a small scenario) run as two dense products per step, one for
+#: the state (agents, generator and pattern at once) and one for everything the observations
+#: and rewards read, when that costs at most this many multiply-adds per step: there a numpy
+#: call costs more than the arithmetic (the ParallelEnv's one copy of the paper scenario).
+FUSE_MAX_MADDS = 65536
 #: Uniformisation: each sub-step has mu * s * max degree at most this, and the Poisson tail
 #: left out of the series is below ``UNIFORM_TAIL`` (relative).
 UNIFORM_RATE = 4.0
@@ -132,6 +137,8 @@ class Simulator:
             small = self.n0 * N <= KRON_UP_TO
             self._K = [np.kron(self._P, G) if small else None for G in self._G]
         self._output_products = self._plan_outputs()
+        if self._fused:
+            self._plan_fused()
         self._deg = np.stack([g.degrees for g in sc.graphs], axis=1)  # (N, n_graphs)
         self._build_min_plan()
         self._finite_limit = self._observation_limit()
@@ -164,12 +171,19 @@ class Simulator:
         blocks: dict[str, tuple[int, int]] = {}
         r = 0
         # Inputs of agents [0, h) before the states, those of [h, N) after (_plan_products).
-        self._split = h = self._agent_split()
+        self._fused = self._use_fused()
+        self._split = h = self.N if self._fused else self._agent_split()
         M1 = int(eng.u_start[h])
         sizes = [("u", M1), ("x", S), ("u2", M - M1)]
         if self._gen:
-            sizes += [("w", n0 * N), ("c0w", l * N)]
+            sizes += [("w", n0 * N)]
+        if self._fused:  # the pattern state and what the rewards read live in Z too
+            sizes += [("x0", n0)]
+        if self._gen:
+            sizes += [("c0w", l * N)]
         sizes += [("y", N * l), ("nb", N * l)]
+        if self._fused:
+            sizes += [("e", N * l), ("y0", l)]
         for key, size in sizes:
             blocks[key] = (r, size)
             r += size
@@ -230,6 +244,55 @@ class Simulator:
             known = sorted(k for k in rows if k != "degree")
             raise ValidationError(f"feature_rows: no rows for {part!r}; known parts: {known}")
         return rows[part]
+
+    def _use_fused(self) -> bool:
+        """Whether this problem is small enough for the fused products (``FUSE_MAX_MADDS``)."""
+        eng, N, n0, l = self.engine, self.N, self.n0, self.l
+        if eng.sparse or eng.sparse_graphs or n0 * N > KRON_UP_TO or N == 0:
+            return False
+        w = n0 * N if self._gen else 0
+        state = self.S + w + n0
+        feats = (w and l * N) + 3 * N * l + l
+        madds = state * (self.M + state) + feats * state
+        return madds * self.num_envs <= FUSE_MAX_MADDS
+
+    def _plan_fused(self) -> None:
+        """The fused products: ``[x; W; x0] <- Phi_g [u; x; W; x0]`` and
+        ``[C0 w; y; -L_g y; e; y0] <- F_g [x; W; x0]``, one pair of matrices per graph.
+
+        Exact in exact arithmetic, equal to the split products up to round-off: ``Phi_g``
+        holds ``[Bd, Ad]``, ``kron(e^{A0 h}, e^{-mu L_g h})`` and ``e^{A0 h}`` as blocks,
+        ``F_g`` holds ``kron(C0, I)``, ``C``, ``kron(-L_g, I_l) C`` and ``C - 1 kron C0``.
+        """
+        sl, eng, N, l = self._sl, self.engine, self.N, self.l
+        Ad, Bd = self._mats[0], self._mats[1]
+        src = slice(sl["u"].start, sl["x0"].stop)
+        dst = slice(sl["x"].start, sl["x0"].stop)
+        fdst = slice(sl["c0w"].start if self._gen else sl["y"].start, sl["y0"].stop)
+        self._fsrc, self._fdst, self._ffdst = src, dst, fdst
+
+        def rel(block: str, base: slice) -> slice:
+            return slice(sl[block].start - base.start, sl[block].stop - base.start)
+
+        C, C0 = eng.C, self._C0
+        self._Phi, self._F = [], []
+        for g in range(len(self.scenario.graphs)):
+            Phi = np.zeros((dst.stop - dst.start, src.stop - src.start))
+            Phi[rel("x", dst), rel("u", src)] = Bd
+            Phi[rel("x", dst), rel("x", src)] = Ad
+            if self._gen:
+                Phi[rel("w", dst), rel("w", src)] = self._K[g]
+            Phi[rel("x0", dst), rel("x0", src)] = self._P
+            F = np.zeros((fdst.stop - fdst.start, dst.stop - dst.start))
+            if self._gen:
+                F[rel("c0w", fdst), rel("w", dst)] = np.kron(C0, np.eye(N))
+            F[rel("y", fdst), rel("x", dst)] = C
+            F[rel("nb", fdst), rel("x", dst)] = np.kron(self._Lneg[g], np.eye(l)) @ C
+            F[rel("e", fdst), rel("x", dst)] = C
+            F[rel("e", fdst), rel("x0", dst)] = -np.kron(np.ones((N, 1)), C0)
+            F[rel("y0", fdst), rel("x0", dst)] = C0
+            self._Phi.append(Phi)
+            self._F.append(F)
 
     def _agent_split(self) -> int:
         """The agent h at which the dense state update splits in two products (N: none)."""
@@ -342,7 +405,7 @@ class Simulator:
             if s is not None or self._np_randoms[k] is None:
                 self._np_randoms[k], self._np_random_seeds[k] = gymnasium.utils.seeding.np_random(s)
         self._Z = np.zeros((self._n_rows, E))
-        self._x0 = np.empty((self.n0, E))
+        self._x0 = self._Z[self._sl["x0"]] if self._fused else np.empty((self.n0, E))
         self._k = np.zeros(E, dtype=np.int64)
         self._graph = np.zeros(E, dtype=np.intp)
         self._next = np.zeros(E)
@@ -360,6 +423,8 @@ class Simulator:
         Z = self._zpool.take()  # results returned so far are views of the old one
         np.copyto(Z, self._Z)
         self._Z = Z
+        if self._fused:
+            self._x0 = Z[self._sl["x0"]]
         self._clipped = self._clipped.copy()
         self._clipped[:, copies] = False
         self._new_episodes(copies, [(None, None)] * self.num_envs)
@@ -402,7 +467,9 @@ class Simulator:
         """Keep one pattern state column while every copy has the same one (copies in step
         from one initial pattern state: the common case), and step it alone."""
         x0 = self._x0
-        if self._sync is not None and x0.shape[1] > 1 and bool((x0 == x0[:, :1]).all()):
+        if self._fused or self._sync is None or x0.shape[1] == 1:
+            return
+        if bool((x0 == x0[:, :1]).all()):
             self._x0 = x0[:, :1].copy()
 
     def _w3(self, Z: Array) -> Array:
@@ -436,18 +503,25 @@ class Simulator:
         Zo = self._Z
         Z = self._zpool.take()
         X = Z[self._sl["x"]]
-        for mat, src, dst in self._products:
-            if self.engine.sparse:
-                Z[dst] = mat @ Zo[src]
-            else:
-                np.matmul(mat, Zo[src], out=Z[dst])
+        fused = self._fused
+        if fused:  # agents, generator (the first copy's graph) and pattern in one product
+            np.matmul(self._Phi[int(self._graph[0])], Zo[self._fsrc], out=Z[self._fdst])
+        else:
+            for mat, src, dst in self._products:
+                if self.engine.sparse:
+                    Z[dst] = mat @ Zo[src]
+                else:
+                    np.matmul(mat, Zo[src], out=Z[dst])
         if not self.disturbance.is_zero:
             self._disturb(Zo, X)
         if self._gen:
-            self._step_generator(Zo, Z)
+            self._step_generator(Zo, Z, fused)
         else:
             self._update_graphs()
-        self._x0 = self._P @ self._x0
+        if fused:
+            self._x0 = Z[self._sl["x0"]]
+        else:
+            self._x0 = self._P @ self._x0
         self._k += 1
         if self._sync is not None:
             self._sync += 1
@@ -636,19 +710,24 @@ class Simulator:
             T *= scale
         return np.ascontiguousarray(T.reshape(N, n0, -1).transpose(1, 0, 2))
 
-    def _step_generator(self, Zo: Array, Z: Array) -> None:
-        """Advance W from ``Zo`` into ``Z``, splitting at switching instants."""
+    def _step_generator(self, Zo: Array, Z: Array, fused: bool = False) -> None:
+        """Advance W from ``Zo`` into ``Z``, splitting at switching instants. With ``fused``,
+        ``Z`` already holds the one-piece step of the first copy's graph (``_plan_fused``),
+        right unless a copy switches inside the step or copies differ in graph."""
         h = self.dt
-        W = self._w3(Zo)
-        Wn = self._w3(Z)
         if self._sync is not None and self._shared_schedule:
             # Every copy has the same schedule and time: one plan for all.
             t = self._sync * h
             end = t + h
             tol = TIME_TOL * max(1.0, abs(end))
             nxt = float(self._next[0])
+            if fused and nxt > end + tol:  # the fused product did it all
+                return
+            W = self._w3(Zo)
+            Wn = self._w3(Z)
             if nxt >= end - tol:
-                self._apply_generator(W, int(self._graph[0]), h, out=Wn)
+                if not fused:
+                    self._apply_generator(W, int(self._graph[0]), h, out=Wn)
             else:
                 for g, s in self._pieces(self._sched[0], t):
                     W = self._apply_generator(W, g, s)
@@ -659,6 +738,8 @@ class Simulator:
                 self._graph[:] = sched.graph_at(t_new)
                 self._next[:] = sched.next_switch(t_new)
             return
+        W = self._w3(Zo)
+        Wn = self._w3(Z)
         t = self._k * h
         end = t + h
         tol = TIME_TOL * np.maximum(1.0, np.abs(end))
@@ -666,7 +747,8 @@ class Simulator:
         crossing = self._next <= end + tol
         graphs = self._graph
         if not inner.any() and graphs.min() == graphs.max():
-            self._apply_generator(W, int(graphs[0]), h, out=Wn)
+            if not fused:
+                self._apply_generator(W, int(graphs[0]), h, out=Wn)
         else:
             plain = ~inner
             for g in np.unique(graphs[plain]):
@@ -723,18 +805,23 @@ class Simulator:
             graphs.min() == graphs.max()
         )
         g = int(graphs[0])
-        if eng.sparse:
-            Y[...] = eng.C @ X
-        else:  # C is block diagonal: the two halves of the state update
-            for Cg, xs, ys in self._output_products:
-                np.matmul(Cg, Z[xs], out=Z[ys])
-        y0 = self._C0 @ self._x0  # (l, E), or (l, 1) when shared
-        if self._gen:
-            np.matmul(self._C0, Z[sl["w"]].reshape(self.n0, -1), out=Z[sl["c0w"]].reshape(l, -1))
-        if uniform:
+        if self._fused:  # outputs, C0 w_i, neighbour terms, errors and y0 in one product
+            np.matmul(self._F[g], Z[self._fdst], out=Z[self._ffdst])
+            y0 = Z[sl["y0"]]
+        else:
+            if eng.sparse:
+                Y[...] = eng.C @ X
+            else:  # C is block diagonal: the two halves of the state update
+                for Cg, xs, ys in self._output_products:
+                    np.matmul(Cg, Z[xs], out=Z[ys])
+            y0 = self._C0 @ self._x0  # (l, E), or (l, 1) when shared
+            if self._gen:
+                w2 = Z[sl["w"]].reshape(self.n0, -1)
+                np.matmul(self._C0, w2, out=Z[sl["c0w"]].reshape(l, -1))
+        if uniform:  # (the fused product wrote the neighbour terms already)
             if self._sparse_graph:
                 nb[...] = (self._Lneg[g] @ Y.reshape(N, l * E)).reshape(N * l, E)
-            else:
+            elif not self._fused:
                 np.matmul(self._Lneg[g], Y.reshape(N, l * E), out=nb.reshape(N, l * E))
         else:
             Yg = Y.reshape(N, l, E)
@@ -754,13 +841,19 @@ class Simulator:
             self._stage_graph = g
         # Gather (indices valid by construction: mode="clip" skips the check); the
         # observations are a transposed view of a pooled array.
-        gathered = np.take(stage, self._gidx, axis=0, out=self._obs_pool.take(), mode="clip")
+        if self._obs_pool.size:
+            gathered = stage.take(self._gidx, axis=0, out=self._obs_pool.take(), mode="clip")
+        else:  # small: a fresh array is cheaper than a pooled one
+            gathered = stage.take(self._gidx, axis=0, mode="clip")
         self._obs = gathered.T.reshape(E, N, self.obs_dim) if self.padded else gathered.T
-        err = Y.reshape(N, l, E) - y0[None]
-        if l == 1:
-            r = err[:, 0, :] ** 2
+        if self._fused:
+            err = Z[sl["e"]]  # (N l, E)
         else:
-            r = (err * err).sum(axis=1)
+            err = np.subtract(Y.reshape(N, l, E), y0[None]).reshape(N * l, E)
+        if l == 1:
+            r = err * err
+        else:
+            r = (err * err).reshape(N, l, E).sum(axis=1)
         lo = _min(X, axis=None)
         if lo >= 0.0:
             viol = self._zero_ne
@@ -833,7 +926,7 @@ class Simulator:
             "t": t,
             "y": Y.reshape(N, l, E).transpose(2, 0, 1),
             "y0": y0.T if y0.shape[1] == E else np.repeat(y0.T, E, axis=0),
-            "e": err.transpose(2, 0, 1),
+            "e": err.reshape(N, l, E).transpose(2, 0, 1),
             "d": d,
             "graph": self._graph.copy(),
             "positivity_violation": viol.T,
@@ -853,7 +946,7 @@ class Simulator:
         y0 = y0[:, 0]
         l = self.l
         ys = Y.reshape(self.N, l)
-        es = err[:, :, 0]
+        es = err.reshape(self.N, l)
         v = viol[:, 0].tolist()
         c = self._clipped[:, 0].tolist()
         if full or (full is None and self.config.infos == "full"):
