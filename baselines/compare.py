@@ -5,7 +5,7 @@
     python -m baselines.compare --retrain     # train 3 seeds of PPO and SAC afresh first
     python -m baselines.compare --quick       # the pipeline on a tiny budget -> runs/compare-quick/
 
-Policies: zero input, local proportional consensus (:mod:`posc_env.baselines`), the reference
+Policies: zero input, local proportional consensus (:mod:`posc_env.policies`), the reference
 controller (:class:`posc_env.control.policy.ReferencePolicy`: output and state feedback, designed
 and published gains), and PPO and SAC (parameter sharing, several training seeds each), and the
 same PPO and SAC policies inside the positivity shield
@@ -53,7 +53,7 @@ import numpy as np
 
 import posc_env
 from posc_env import cli, configs, metrics
-from posc_env.baselines import CONSENSUS_GAIN, ConsensusPolicy, ZeroPolicy
+from posc_env.policies import CONSENSUS_GAIN, ConsensusPolicy, ZeroPolicy
 from posc_env.errors import ValidationError
 
 PROG = "python -m baselines.compare"

@@ -30,6 +30,8 @@ _LAZY = {
     "paper_design": ("posc_env.control", "paper_design"),
     "vector_env": ("posc_env.vector", "vector_env"),
     "positivity_shield": ("posc_env.wrappers", "positivity_shield"),
+    "PolicyPredictor": ("posc_env.policies", "PolicyPredictor"),
+    "DictPolicy": ("posc_env.policies", "DictPolicy"),
 }
 
 
@@ -47,6 +49,8 @@ def __getattr__(name: str) -> Any:
 
 __all__ = [
     "DesignError",
+    "DictPolicy",
+    "PolicyPredictor",
     "PositiveConsensusEnv",
     "ReferencePolicy",
     "Rollout",

@@ -76,7 +76,7 @@ def test_negative_states_are_marked():
 def test_gif_of_an_episode_reads_back(tmp_path):
     iio = pytest.importorskip("imageio.v3")
     env = posc_env.parallel_env(render_mode="rgb_array", max_cycles=4)
-    path = record_episode(env, posc_env.baselines.ZeroPolicy(env), tmp_path / "ep.gif", seed=0)
+    path = record_episode(env, posc_env.policies.ZeroPolicy(env), tmp_path / "ep.gif", seed=0)
     frames = iio.imread(path, index=None)
     assert frames.shape[0] == 5  # the reset and four steps
     env.reset(seed=0)
