@@ -7,15 +7,16 @@ new name; an old name keeps its meaning.
 
 ``bench-v0`` is the paper's scenario sampled every ``dt = 0.4`` s for ``max_cycles = 250`` steps
 (100 s): long enough for the reference controller to settle (its error decays within ~20 s),
-coarse enough that an episode has few steps for ``gamma = 0.95``. Why 0.4 and not 0.5: the
-certificates are for the continuous-time loop; held over a sample, the designed gains
-(``K1 = -2.10`` on agents 5, 6, 8) give ``1 + dt K1 < 0`` at dt = 0.5 and the output-feedback loop
-then drives ``x_8`` to -0.45 in 5 of 20 episodes; at dt = 0.4 (``1 + dt K1 = 0.16``) and below no
-reference variant leaves the positive orthant.
+coarse enough that an episode has few steps for ``gamma = 0.95``. Which reference rows are
+positive *by certificate* at this period is the exact sampled-data certificate's answer
+(:mod:`posc_env.control.sampled`): the state-feedback gains are (designed: up to 0.4771 s), the
+continuous-time output-feedback gains are at no period, the sampled design ``design(dt=0.4)``
+is.
 
-Scenarios in a config are ``"paper"``, a :class:`~posc_env.scenario.Scenario`, or the path of a
-YAML/JSON scenario file (:func:`posc_env.io.load`); :func:`resolve` turns a config into the
-keyword arguments ``parallel_env`` and ``vector_env`` take.
+Scenarios in a config are a registered name (``"paper"``, :mod:`posc_env.registry`), a
+:class:`~posc_env.scenario.Scenario`, or the path of a YAML/JSON scenario file
+(:func:`posc_env.io.load`); :func:`resolve` turns a config into the keyword arguments
+``parallel_env`` and ``vector_env`` take.
 
 Example
 -------
@@ -72,18 +73,17 @@ def get(name: str) -> dict[str, Any]:
 
 
 def scenario(spec: Any) -> Any:
-    """``"paper"`` or a Scenario as they are; a ``.yaml``/``.yml``/``.json`` path loaded."""
-    if isinstance(spec, Scenario) or spec == "paper":
+    """A Scenario or a registered scenario name (:mod:`posc_env.registry`) as it is; a
+    ``.yaml``/``.yml``/``.json`` path loaded (:func:`posc_env.sim.config.resolve_scenario`)."""
+    from .registry import scenario_names
+    from .sim.config import resolve_scenario
+
+    if isinstance(spec, Scenario) or (isinstance(spec, str) and spec in scenario_names()):
         return spec
     if isinstance(spec, (str, Path)) and Path(spec).suffix.lower() in FORMATS:
-        from .io import load
-
         if not Path(spec).is_file():
             raise ValidationError(f"scenario file {str(spec)!r} not found")
-        return load(spec)
-    raise ValidationError(
-        f"scenario must be 'paper', a Scenario or a .yaml/.yml/.json file; found {spec!r}"
-    )
+    return resolve_scenario(spec)
 
 
 def resolve(kwargs: dict[str, Any]) -> dict[str, Any]:

@@ -143,13 +143,13 @@ class Engine:
         dist = self.disturbance
         per_type = []
         for a in self._types:
-            Ad, Bd = zoh(a.A, a.B, h)
+            Ad, Bd = zoh(a.A, a.B, h, where=a.name)
             if dist.is_zero:
                 extra: tuple[Any, ...] = ()
             elif dist.exact:
-                extra = disturbance_kernels(a.A, a.D, h, dist.omega)
+                extra = disturbance_kernels(a.A, a.D, h, dist.omega, where=a.name)
             else:
-                extra = quadrature_kernels(a.A, a.D, h)
+                extra = quadrature_kernels(a.A, a.D, h, where=a.name)
             per_type.append((Ad, Bd, *extra))
         stacked = [
             block_diag([per_type[k][j] for k in self._type_of], self.sparse) for j in range(2)
@@ -173,7 +173,8 @@ class Engine:
         """``e^{A0 h}`` (nonnegative)."""
         E = self._pat_cache.get(h)
         if E is None:
-            E = self._pat_cache.put(h, zoh(self.A0, np.zeros((self.A0.shape[0], 0)), h)[0])
+            E0 = zoh(self.A0, np.zeros((self.A0.shape[0], 0)), h, where="pattern")[0]
+            E = self._pat_cache.put(h, E0)
         return E
 
     def generator_matrix(self, graph: int, h: float) -> Array:

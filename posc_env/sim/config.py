@@ -20,7 +20,7 @@ from scipy.linalg import expm
 from ..disturbance import Disturbance, make_disturbance
 from ..errors import ValidationError
 from ..scenario import Scenario
-from ..validation import check_choice, check_positive_scalar
+from ..validation import check_choice, check_integer, check_positive_scalar
 
 __all__ = [
     "MAX_PATTERN_GROWTH",
@@ -112,12 +112,6 @@ def resolve_scenario(scenario: Any) -> Scenario:
     )
 
 
-def _count(value: Any, name: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-        raise ValidationError(f"{name} must be a positive integer; found {value!r}")
-    return int(value)
-
-
 def make_config(
     scenario: Scenario | str = "paper",
     dt: float = 0.1,
@@ -136,7 +130,7 @@ def make_config(
     """Check the env's keyword arguments (see :class:`posc_env.PositiveConsensusEnv`)."""
     sc = resolve_scenario(scenario)
     dt = check_positive_scalar(dt, "dt")
-    max_cycles = _count(max_cycles, "max_cycles")
+    max_cycles = check_integer(max_cycles, "max_cycles", minimum=1)
     bound = check_positive_scalar(action_bound, "action_bound")
     if bound > float(np.finfo(np.float32).max):
         raise ValidationError(

@@ -73,14 +73,20 @@ UNIFORM_TAIL = 1e-18
 
 
 def _uniform_terms(c: float) -> int:
-    """Smallest K with P(Poisson(c) > K) < UNIFORM_TAIL."""
-    p = cdf = math.exp(-c)
+    """Number of series terms K + 1 such that P(Poisson(c) > K) < UNIFORM_TAIL.
+
+    ``1 - cdf`` cannot resolve tails below the float64 spacing near 1, so the tail is bounded
+    directly: once ``k + 1 > c`` the pmf falls geometrically with ratio at most
+    ``r = c / (k + 1)``, so ``P(> k) <= p_k r / (1 - r)``.
+    """
+    p = math.exp(-c)  # p_0
     k = 0
-    while 1.0 - cdf > UNIFORM_TAIL and k < 200:
+    while True:
+        r = c / (k + 1)
+        if r < 1.0 and p * r / (1.0 - r) < UNIFORM_TAIL:
+            return k + 1
         k += 1
         p *= c / k
-        cdf += p
-    return k + 1
 
 
 class Simulator:
@@ -830,22 +836,6 @@ class Simulator:
                 cols = np.flatnonzero(graphs == g)
                 part = self._Lneg[g] @ Yg[:, :, cols].reshape(N, -1)
                 nb3[:, :, cols] = part.reshape(N, l, len(cols))
-        stage = self._stage
-        for rows, srows in self._stage_runs:
-            np.copyto(stage[srows], Z[rows])
-        if not uniform:
-            stage[self._stage_deg] = self._deg[:, graphs]
-            self._stage_graph = None
-        elif self._stage_graph != g:
-            stage[self._stage_deg] = self._deg[:, g : g + 1]
-            self._stage_graph = g
-        # Gather (indices valid by construction: mode="clip" skips the check); the
-        # observations are a transposed view of a pooled array.
-        if self._obs_pool.size:
-            gathered = stage.take(self._gidx, axis=0, out=self._obs_pool.take(), mode="clip")
-        else:  # small: a fresh array is cheaper than a pooled one
-            gathered = stage.take(self._gidx, axis=0, mode="clip")
-        self._obs = gathered.T.reshape(E, N, self.obs_dim) if self.padded else gathered.T
         if self._fused:
             err = Z[sl["e"]]  # (N l, E)
         else:
@@ -872,6 +862,23 @@ class Simulator:
         lim = self._finite_limit
         if not (lo >= -lim and _max(X, axis=None) <= lim and math.isfinite(_add(r, axis=None))):
             self._raise_non_finite(X, r)
+        # Within range: the observations cast without overflow.
+        stage = self._stage
+        for rows, srows in self._stage_runs:
+            np.copyto(stage[srows], Z[rows])
+        if not uniform:
+            stage[self._stage_deg] = self._deg[:, graphs]
+            self._stage_graph = None
+        elif self._stage_graph != g:
+            stage[self._stage_deg] = self._deg[:, g : g + 1]
+            self._stage_graph = g
+        # Gather (indices valid by construction: mode="clip" skips the check); the
+        # observations are a transposed view of a pooled array.
+        if self._obs_pool.size:
+            gathered = stage.take(self._gidx, axis=0, out=self._obs_pool.take(), mode="clip")
+        else:  # small: a fresh array is cheaper than a pooled one
+            gathered = stage.take(self._gidx, axis=0, mode="clip")
+        self._obs = gathered.T.reshape(E, N, self.obs_dim) if self.padded else gathered.T
         self._rewards = r.T
         self._last = (X, Y, err, y0, viol)
         return dead
