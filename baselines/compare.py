@@ -53,8 +53,8 @@ import numpy as np
 
 import posc_env
 from posc_env import cli, configs, metrics
-from posc_env.policies import CONSENSUS_GAIN, ConsensusPolicy, ZeroPolicy
 from posc_env.errors import ValidationError
+from posc_env.policies import CONSENSUS_GAIN, ConsensusPolicy, ZeroPolicy
 
 PROG = "python -m baselines.compare"
 REPO = Path(__file__).resolve().parent.parent

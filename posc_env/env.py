@@ -158,7 +158,6 @@ class PositiveConsensusEnv(ParallelEnv):
     - v0: initial version. Default infos without ``"x"`` (``infos="full"`` restores it).
     """
 
-
     metadata = {
         "name": "posc_v0",
         "render_modes": list(RENDER_MODES),

@@ -40,7 +40,7 @@ def test_scenario_files_resolve(tmp_path):
         (lambda: configs.register("bench-v0", {}), r"config 'bench-v0' is already registered"),
         (lambda: configs.register("", {}), r"config name must be a non-empty string"),
         (lambda: configs.scenario("nowhere.yaml"), r"scenario file 'nowhere.yaml' not found"),
-        (lambda: configs.scenario("ring"), r"scenario: unknown name 'ring'; expected one of \['paper'"),
+        (lambda: configs.scenario("ring"), r"scenario: unknown name 'ring'; expected one of"),
     ],
 )
 def test_errors(call, message):

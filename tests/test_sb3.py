@@ -12,8 +12,8 @@ from stable_baselines3.common.env_checker import check_env
 from stable_baselines3.common.vec_env import VecNormalize
 
 import posc_env
-from posc_env.policies import ConsensusPolicy, ZeroPolicy
 from posc_env.errors import ValidationError
+from posc_env.policies import ConsensusPolicy, ZeroPolicy
 from posc_env.sb3 import (
     AgentView,
     IndependentPolicy,
