@@ -61,3 +61,14 @@ def test_readme_performance_table_is_the_written_bench_report():
     assert table in README.read_text(encoding="utf-8")
     commit = report["machine"]["git_commit"][:7]
     assert f"Commit {commit}" in README.read_text(encoding="utf-8")
+
+
+def test_readme_layout_lists_every_module():
+    """The Layout section names every module of the package, and only existing ones."""
+    text = README.read_text(encoding="utf-8")
+    section = text.split("## Layout\n", 1)[1].split("```", 2)[1]
+    package = README.parent / "posc_env"
+    listed = set(re.findall(r"^  ([\w/]+\.py)\b", section, flags=re.M))
+    present = {p.relative_to(package).as_posix() for p in package.rglob("*.py")}
+    assert sorted(present - listed) == [], "modules missing from the README's Layout"
+    assert sorted(listed - present) == [], "the README's Layout names modules that do not exist"
