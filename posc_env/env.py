@@ -210,17 +210,7 @@ class PositiveConsensusEnv(ParallelEnv):
         if render_mode is not None:
             check_choice(render_mode, "render_mode", RENDER_MODES)
         self.render_mode = render_mode
-        self.config = config
-        self.scenario = config.scenario
-        self.dt = config.dt
-        self.max_cycles = config.max_cycles
-        self.disturbance = config.disturbance
-        self.observation = config.observation
-        self.reference = config.reference
-        self.positivity = config.positivity
-        self.positivity_weight = config.positivity_weight
-        self.positivity_tol = config.positivity_tol
-        self.action_bound = config.action_bound
+        config.expose(self)
         self.sim = sim = Simulator(config, 1, padded=False)
         self.engine = sim.engine
         lay = sim.layout

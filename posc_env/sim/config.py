@@ -64,6 +64,26 @@ class EnvConfig:
     agent_names: str
     obs_dtype: str
 
+    #: The arguments every env view exposes as attributes of its own (``env.dt`` etc.).
+    VIEW_ATTRIBUTES = (
+        "scenario",
+        "dt",
+        "max_cycles",
+        "disturbance",
+        "observation",
+        "reference",
+        "positivity",
+        "positivity_weight",
+        "positivity_tol",
+        "action_bound",
+    )
+
+    def expose(self, view: Any) -> None:
+        """Set ``view.config`` and the :data:`VIEW_ATTRIBUTES` on an env view."""
+        view.config = self
+        for name in self.VIEW_ATTRIBUTES:
+            setattr(view, name, getattr(self, name))
+
     @property
     def generator(self) -> bool:
         """Whether the env runs the reference generator."""

@@ -956,23 +956,7 @@ class Simulator:
         es = err.reshape(self.N, l)
         v = viol[:, 0].tolist()
         c = self._clipped[:, 0].tolist()
-        if full or (full is None and self.config.infos == "full"):
-            xs = [X[s:e, 0] for s, e in self._x_bounds]
-            return {
-                a: {
-                    "t": t,
-                    "x": xi,
-                    "y": yi,
-                    "y0": y0,
-                    "e": ei,
-                    "d": d,
-                    "graph": g,
-                    "positivity_violation": vi,
-                    "action_clipped": ci,
-                }
-                for a, xi, yi, ei, vi, ci in zip(self.layout.names, xs, ys, es, v, c, strict=True)
-            }
-        return {
+        infos = {
             a: {
                 "t": t,
                 "y": yi,
@@ -985,6 +969,10 @@ class Simulator:
             }
             for a, yi, ei, vi, ci in zip(self.layout.names, ys, es, v, c, strict=True)
         }
+        if full or (full is None and self.config.infos == "full"):
+            for info, (s, e) in zip(infos.values(), self._x_bounds, strict=True):
+                info["x"] = X[s:e, 0]
+        return infos
 
     def state_vector(self, copy: int = 0) -> Array:
         """``[x_1 .. x_N, w_1 .. w_N (generator), y0(t), t]`` of one copy (the ParallelEnv's

@@ -125,13 +125,8 @@ class VectorPositiveConsensusEnv(Simulator):
         super().__init__(config, E, padded=True)
         self._env: PositiveConsensusEnv | None = None
         self.possible_agents = list(self.layout.names)
-        self.max_cycles = config.max_cycles
-        self.observation = config.observation
-        self.reference = config.reference
-        self.positivity = config.positivity
-        self.positivity_weight = config.positivity_weight
-        self.positivity_tol = config.positivity_tol
-        self.action_bound = b = config.action_bound
+        config.expose(self)
+        b = config.action_bound
         N, D, dtype = self.N, self.obs_dim, self.layout.dtype
         self.single_observation_space = gymnasium.spaces.Box(-np.inf, np.inf, (N, D), dtype=dtype)
         self.single_action_space = gymnasium.spaces.Box(-b, b, (N, self.act_dim), np.float32)
