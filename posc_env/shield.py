@@ -60,10 +60,11 @@ import scipy.sparse as sp
 
 from .validation import Array
 
-#: The shield asks for ``x_i[k+1]_j >= MARGIN |(Phi_i x_i)_j|`` instead of ``>= 0``: a relative
-#: margin far below any meaningful level that absorbs the round-off of the env's own products
-#: (another summation order, split pieces), so shielded states come out exactly nonnegative.
-MARGIN = 1e-12
+#: The shield asks for ``x_i[k+1]_j >= ROUNDOFF_MARGIN |(Phi_i x_i)_j|`` instead of ``>= 0``: a
+#: relative margin far below any meaningful level that absorbs the round-off of the env's own
+#: products (another summation order, split pieces), so shielded states come out exactly
+#: nonnegative. (Not the LMIs' strictness margin, ``control.synthesis.LMI_MARGIN``.)
+ROUNDOFF_MARGIN = 1e-12
 #: Clarabel tolerances of the m_i > 1 projection (the feasibility repair makes (1) exact).
 QP_TOL = 1e-10
 #: A step is infeasible when even ``u_i = b 1`` leaves a component of (1) below
@@ -183,7 +184,7 @@ class PositivityShield:
         b = self.b
         ub = np.clip(a, -b, b)
         R0 = self.Ad @ x  # (S, E): the next state for u = 0 and d = 0
-        R = R0 - MARGIN * np.abs(R0)
+        R = R0 - ROUNDOFF_MARGIN * np.abs(R0)
         tol = self.tol * np.maximum(1.0, np.abs(R0))  # the infeasibility threshold, per row
         E = x.shape[1]
         u = ub.copy()

@@ -48,7 +48,7 @@ from .sampled import (
     whole_loop,
 )
 from .synthesis import (
-    MARGIN,
+    LMI_MARGIN,
     Q_MAX,
     certificate_from_gains,
     corollary1,
@@ -109,7 +109,7 @@ def design(
     scenario: Scenario,
     feedback: str = "output",
     gamma: float | None = None,
-    margin: float = MARGIN,
+    margin: float = LMI_MARGIN,
     q_max: float = Q_MAX,
     dt: float | None = None,
     generator_bound: str = "lemma1",

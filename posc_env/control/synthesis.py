@@ -52,7 +52,7 @@ from .regulator import solve_regulator
 from .verification import verify_gains
 
 #: Default strictness margin of the matrix inequalities (``<= -margin I``).
-MARGIN = 1e-6
+LMI_MARGIN = 1e-6
 #: Default upper bound of the diagonal entries of Q and P (fixes the scale).
 Q_MAX = 1.0
 #: Fraction of the best margin kept in stage 2.
@@ -68,7 +68,7 @@ def diagonal_lmi(
     D: Any = None,
     gamma: float | None = None,
     *,
-    margin: float = MARGIN,
+    margin: float = LMI_MARGIN,
     q_max: float = Q_MAX,
     keep: float = KEEP,
     where: str = "",
@@ -173,7 +173,7 @@ def theorem1(
     *,
     X: Any = None,
     U: Any = None,
-    margin: float = MARGIN,
+    margin: float = LMI_MARGIN,
     q_max: float = Q_MAX,
 ) -> AgentGains:
     """State feedback with L2 level ``gamma`` (Theorem 1).
@@ -221,7 +221,7 @@ def corollary1(
     *,
     X: Any = None,
     U: Any = None,
-    margin: float = MARGIN,
+    margin: float = LMI_MARGIN,
     q_max: float = Q_MAX,
 ) -> AgentGains:
     """State feedback without an L2 level (Corollary 1: positivity and consensus only).
@@ -243,7 +243,7 @@ def theorem2(
     *,
     X: Any = None,
     U: Any = None,
-    margin: float = MARGIN,
+    margin: float = LMI_MARGIN,
     q_max: float = Q_MAX,
 ) -> AgentGains:
     """Observer-based output feedback (Theorem 2).
