@@ -9,7 +9,7 @@ Policies: zero input, local proportional consensus (:mod:`posc_env.policies`), t
 controller (:class:`posc_env.control.policy.ReferencePolicy`: output and state feedback, designed
 and published gains), and PPO and SAC (parameter sharing, several training seeds each), and the
 same PPO and SAC policies inside the positivity shield
-(:func:`posc_env.wrappers.positivity_shield`), with a table of what the shield cost.
+(:func:`posc_env.safety.positivity_shield`), with a table of what the shield cost.
 
 Robustness: every policy, built once on the nominal model (the reference designed on it, its
 observer running it), is run on perturbed plants (:func:`posc_env.scenarios.perturb`,
@@ -316,7 +316,7 @@ def bench_env(disturbance: str, env: dict[str, Any], plant: Any = None) -> Any:
 
 
 def shielded(env: Any) -> Any:
-    from posc_env.wrappers import positivity_shield
+    from posc_env.safety import positivity_shield
 
     return positivity_shield(env)
 
@@ -779,7 +779,7 @@ def run(args: Args) -> dict[str, Any]:
         certificate_table(entries, env_cfg),
         "#### What the positivity shield cost",
         "",
-        "The shield (`posc_env.wrappers.positivity_shield`) replaces each action by the closest "
+        "The shield (`posc_env.safety.positivity_shield`) replaces each action by the closest "
         "one in the action box that keeps the next sampled state nonnegative for every "
         "nonnegative disturbance (it reads the true state and the exact ZOH matrices). Shift: "
         "‖u_applied − clip(a)‖ per agent-step.",

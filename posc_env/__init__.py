@@ -29,7 +29,7 @@ _LAZY = {
     "design": ("posc_env.control", "design"),
     "paper_design": ("posc_env.control", "paper_design"),
     "vector_env": ("posc_env.vector", "vector_env"),
-    "positivity_shield": ("posc_env.wrappers", "positivity_shield"),
+    "positivity_shield": ("posc_env.safety", "positivity_shield"),
     "PolicyPredictor": ("posc_env.policies", "PolicyPredictor"),
     "DictPolicy": ("posc_env.policies", "DictPolicy"),
 }

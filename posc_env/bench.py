@@ -118,6 +118,19 @@ def bench_parallel(budget: float, repeats: int) -> list[dict[str, Any]]:
     row = bench_mpe2(budget, repeats)
     if row is not None:
         out.append(row)
+        ratio = out[0]["median"] / row["median"]  # random actions against random actions
+        _log(f"parallel_env / mpe2 simple_spread (same run): {ratio:.1f}x")
+        out.append(
+            {
+                "bench": "parallel_env",
+                "config": "paper N=8 / mpe2 simple_spread N=8 (same run, medians)",
+                "unit": "ratio",
+                "median": ratio,
+                "min": ratio,
+                "max": ratio,
+                "repeats": 1,
+            }
+        )
     return out
 
 

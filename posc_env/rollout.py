@@ -99,7 +99,7 @@ def rollout(
         actions, state = _act(policy, obs, state, start)
         start = False
         obs, _, terms, _, infos = env.step(actions)
-        # A shield (posc_env.wrappers) reports the input it actually applied.
+        # A shield (posc_env.safety) reports the input it actually applied.
         applied = [infos[a].get("shield_action", actions[a]) for a in agents]
         us.append(np.concatenate([np.asarray(v, dtype=float).reshape(-1) for v in applied]))
         rec.append(infos)

@@ -23,7 +23,7 @@ from hypothesis import strategies as st
 
 import posc_env
 from posc_env import scenarios
-from posc_env.wrappers import positivity_shield
+from posc_env.safety import positivity_shield
 
 FAST = settings(
     max_examples=int(__import__("os").environ.get("FUZZ_EXAMPLES", "150")),

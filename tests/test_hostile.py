@@ -279,7 +279,7 @@ def _zero_input_scenario():
 
 
 def test_shield_supports_zero_input_agents_last():
-    from posc_env.shield import PositivityShield
+    from posc_env.safety.shield import PositivityShield
 
     env = posc_env.parallel_env(scenario=_zero_input_scenario(), dt=0.4, max_cycles=3)
     eng = env.engine
@@ -298,8 +298,8 @@ def test_shield_supports_zero_input_agents_last():
 
 
 def test_shield_infeasibility_has_its_own_threshold():
-    from posc_env.shield import INFEASIBLE_TOL
-    from posc_env.wrappers import positivity_shield
+    from posc_env.safety import positivity_shield
+    from posc_env.safety.shield import INFEASIBLE_TOL
 
     env = positivity_shield(posc_env.parallel_env(dt=0.4, max_cycles=3, positivity_tol=0.5))
     assert env.shield.tol == INFEASIBLE_TOL

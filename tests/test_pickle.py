@@ -20,7 +20,7 @@ from trees import assert_same, snapshot
 import posc_env
 from posc_env import policies as baselines
 from posc_env import scenarios
-from posc_env.wrappers import positivity_shield
+from posc_env.safety import positivity_shield
 
 cloudpickle = pytest.importorskip("cloudpickle")
 

@@ -12,8 +12,8 @@ from posc_env import scenarios
 from posc_env.disturbance import Step, make_disturbance
 from posc_env.engine import Engine
 from posc_env.errors import ValidationError
-from posc_env.shield import PositivityShield, _project_qp
-from posc_env.wrappers import positivity_shield
+from posc_env.safety import positivity_shield
+from posc_env.safety.shield import PositivityShield, _project_qp
 
 
 def _dense(M):

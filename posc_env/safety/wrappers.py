@@ -1,9 +1,9 @@
-"""Wrappers around the env: the positivity shield (:mod:`posc_env.shield`) for
+"""Wrappers around the env: the positivity shield (:mod:`posc_env.safety.shield`) for
 :func:`posc_env.parallel_env` and for :func:`posc_env.vector_env`.
 
 ``positivity_shield(env)`` replaces every agent's action by the least-squares closest action
 inside the action box for which the next *sampled* state stays nonnegative whatever the
-nonnegative disturbance does (see :mod:`posc_env.shield` for why that is a linear constraint
+nonnegative disturbance does (see :mod:`posc_env.safety.shield` for why that is a linear constraint
 ``Phi_i x_i + Gamma_i u_i >= 0`` and why the full-``dt`` matrices are right even when the step
 is split). It is a safety layer with model access: it reads the wrapped env's true state and
 exact matrices, which the agents' observations need not contain.
@@ -37,10 +37,10 @@ from typing import Any
 import numpy as np
 from pettingzoo.utils.wrappers import BaseParallelWrapper
 
-from .env import PositiveConsensusEnv
-from .errors import ValidationError
+from ..env import PositiveConsensusEnv
+from ..errors import ValidationError
+from ..validation import Array
 from .shield import PositivityShield, ShieldResult, segment_any
-from .validation import Array
 
 __all__ = ["PositivityShieldVectorEnv", "PositivityShieldWrapper", "positivity_shield"]
 
@@ -57,7 +57,7 @@ def positivity_shield(env: Any) -> Any:
     -------
     PositivityShieldWrapper or PositivityShieldVectorEnv
     """
-    from .vector.env import VectorPositiveConsensusEnv
+    from ..vector.env import VectorPositiveConsensusEnv
 
     if isinstance(env, VectorPositiveConsensusEnv):
         return PositivityShieldVectorEnv(env)
