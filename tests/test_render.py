@@ -60,7 +60,7 @@ def test_zero_line_node_colours_and_legend_off_the_data():
 
 def test_negative_states_are_marked():
     env, hist = _history(steps=12, push=500.0)
-    assert hist[-1][1]["agent_3"]["x"].min() < 0
+    assert hist[-1][1]["agent_3"]["positivity_violation"] > 0  # a state component below 0
     r = Renderer(env.scenario)
     r.draw(hist, 0)
     crosses = _markers(r.ax_out, "x")
