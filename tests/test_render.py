@@ -14,7 +14,7 @@ from posc_env.render import Renderer, record_episode, save_video
 
 def _history(steps: int = 0, push: float = 0.0):
     """(t, infos) of a reset and ``steps`` steps; agent_3 gets ``-push`` after step 2."""
-    env = posc_env.parallel_env(max_cycles=50)
+    env = posc_env.parallel_env(max_cycles=50, infos="full")  # the history holds x
     _, infos = env.reset(seed=0)
     out = [(0.0, infos)]
     for k in range(steps):

@@ -113,6 +113,7 @@ def test_large_batch_paths_reproduce_parallel_env(monkeypatch, switching):
     # staging in spans. Forced here at a few copies, they must reproduce the ParallelEnvs.
     import posc_env.sim.simulator as venv_module
 
+    monkeypatch.setattr(venv_module, "FUSE_MAX_MADDS", 0)
     monkeypatch.setattr(venv_module, "SPLIT_MIN_SAVING", 0)
     monkeypatch.setattr(venv_module, "RUNS_MIN_COPIES", 1)
     monkeypatch.setattr(venv_module, "STAGE_GAP", 0)
@@ -433,3 +434,30 @@ def test_memory_grows_linearly_in_n():
 
     small, large = peak_memory(600) / 600, peak_memory(2400) / 2400
     assert large <= 1.25 * small, (small, large)
+
+
+@pytest.mark.parametrize("disturbance", ["none", "abs_sin"])
+def test_fused_products_equal_the_split_ones(monkeypatch, disturbance):
+    """Small problems run as two fused products per step; the block-by-block path gives the
+    same episode to round-off (random switching inside steps, copies on different graphs)."""
+    import posc_env.sim.simulator as sim_module
+
+    sc = paper().replace(switching=RANDOM_SWITCHING)
+    kw = dict(scenario=sc, dt=0.3, max_cycles=120, disturbance=disturbance, infos="full")
+    fused = vector_env(3, **kw)
+    monkeypatch.setattr(sim_module, "FUSE_MAX_MADDS", 0)
+    split = vector_env(3, **kw)
+    assert fused._fused and not split._fused
+    a, _ = fused.reset(seed=7)
+    b, _ = split.reset(seed=7)
+    rng = np.random.default_rng(0)
+    for _ in range(150):  # past one autoreset
+        act = rng.uniform(-3, 3, (3, 8, 1))
+        a, ra, ta, ua, ia = fused.step(act)
+        b, rb, tb, ub, ib = split.step(act)
+        np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-5)
+        np.testing.assert_allclose(ra, rb, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(ia["x"], ib["x"], rtol=1e-11, atol=1e-12)
+        np.testing.assert_allclose(ia["e"], ib["e"], rtol=1e-9, atol=1e-9)
+        np.testing.assert_array_equal(ta | ua, tb | ub)
+        np.testing.assert_array_equal(ia["graph"], ib["graph"])
