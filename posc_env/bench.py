@@ -14,7 +14,7 @@ Measures, each as the median of several timed repeats (the spread is reported to
   are reset inside it (3000-step episodes for both).
 - ``vector_env``: agent-steps/s (copies x agents x steps per second) of
   :func:`posc_env.vector.vector_env` for num_envs in {1, 64, 1024} and N in {8, 100, 1000}
-  (the paper for N = 8, :func:`posc_env.random_scenario.random_scenario` otherwise), with
+  (the paper for N = 8, :func:`posc_env.scenarios.random` otherwise), with
   random actions (pre-sampled pool) and with the batched reference controller in the loop.
 - ``design``: seconds to generate a random scenario and to design its controller, N in
   {8 (the paper), 100, 1000}; and the pipeline (scenario + design + a 1000-step closed-loop
@@ -52,8 +52,8 @@ from typing import Any
 import numpy as np
 
 import posc_env
-from posc_env.random_scenario import random_scenario
 from posc_env.scenarios import paper
+from posc_env.scenarios import random as random_scenario
 from posc_env.vector import BatchedReferencePolicy, vector_env
 
 POOL = 256

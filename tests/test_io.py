@@ -9,8 +9,8 @@ import pytest
 
 from posc_env import io
 from posc_env.errors import ValidationError
-from posc_env.random_scenario import random_scenario
 from posc_env.scenarios import paper, to_dict
+from posc_env.scenarios import random as random_scenario
 
 
 @pytest.mark.parametrize("suffix", [".yaml", ".yml", ".json"])

@@ -97,7 +97,7 @@ def test_graph_checks():
 
 
 def test_graph_is_edges_first_dense_on_demand():
-    from posc_env.random_scenario import random_scenario
+    from posc_env.scenarios import random as random_scenario
     from posc_env.topology import laplacian_lambda2
 
     g = Graph(5, [(0, 1), (1, 2), (2, 3), (3, 4), (4, 0), (0, 2)])

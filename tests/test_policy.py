@@ -18,9 +18,9 @@ from posc_env.control import design
 from posc_env.control.policy import ReferencePolicy, observer_matrices
 from posc_env.errors import ValidationError
 from posc_env.metrics import disagreement, positivity
-from posc_env.random_scenario import random_scenario
 from posc_env.rollout import rollout
 from posc_env.scenarios import paper
+from posc_env.scenarios import random as random_scenario
 
 
 @pytest.fixture(scope="module")

@@ -7,7 +7,8 @@ from hypothesis import strategies as st
 
 from posc_env.control import check_assumptions, design, lemma1_bound
 from posc_env.errors import InputTypeError, ValidationError
-from posc_env.random_scenario import MAX_AGENTS, random_scenario
+from posc_env.scenarios import random as random_scenario
+from posc_env.scenarios.generated import MAX_AGENTS
 
 FAST = settings(
     max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow], database=None
@@ -83,11 +84,11 @@ def test_bad_sizes():
 # section 4): (keyword arguments, error, message).
 TYPE = InputTypeError
 BAD_ARGUMENTS = [
-    ({"n_agents": 0}, ValidationError, r"random_scenario: n_agents must be a positive integer"),
+    ({"n_agents": 0}, ValidationError, r"scenarios\.random: n_agents must be a positive integer"),
     ({"n_agents": 2.0}, TYPE, r"n_agents must be a positive integer; found 2\.0 \(float\)"),
     ({"n_agents": True}, TYPE, r"n_agents must be a positive integer; found True"),
     ({"n_agents": MAX_AGENTS + 1}, ValidationError, rf"n_agents = {MAX_AGENTS + 1} is above"),
-    ({"seed": -1}, ValidationError, r"random_scenario: seed must be a nonnegative integer"),
+    ({"seed": -1}, ValidationError, r"scenarios\.random: seed must be a nonnegative integer"),
     ({"seed": 1.5}, TYPE, r"seed must be a nonnegative integer; found 1\.5"),
     ({"seed": "0"}, TYPE, r"seed must be a nonnegative integer; found '0'"),
     ({"orders": ()}, ValidationError, r"orders must hold 1\.\.64 sizes; found 0"),
@@ -98,7 +99,7 @@ BAD_ARGUMENTS = [
     ({"inputs": (1, 10**6)}, ValidationError, r"inputs\[1\] = 1000000 is above 32"),
     ({"inputs": [1] * 65}, ValidationError, r"inputs must hold 1\.\.64 sizes; found 65"),
     ({"inputs": None}, TYPE, r"inputs must be a list of positive integers; found None"),
-    ({"l": 0}, ValidationError, r"random_scenario: l must be a positive integer; found 0"),
+    ({"l": 0}, ValidationError, r"scenarios\.random: l must be a positive integer; found 0"),
     ({"l": 33}, ValidationError, r"l = 33 is above 32, the largest size"),
     ({"q": "1"}, TYPE, r"q must be a positive integer; found '1'"),
     ({"q": 100}, ValidationError, r"q = 100 is above 32"),
@@ -116,23 +117,23 @@ BAD_ARGUMENTS = [
     ({"extra_edges": 1e9}, ValidationError, r"extra_edges must be in \[0, 32\]; found 1e\+09"),
     ({"extra_edges": -1}, ValidationError, r"extra_edges must be in \[0, 32\]; found -1"),
     ({"extra_edges": 10**400}, ValidationError, r"extra_edges = .* is outside the float range"),
-    ({"period": 0}, ValidationError, r"random_scenario: period must be finite and > 0"),
+    ({"period": 0}, ValidationError, r"scenarios\.random: period must be finite and > 0"),
     ({"period": 1e-9}, ValidationError, r"period = 1e-09 is shorter than"),
     ({"mu_factor": 0.5}, ValidationError, r"mu_factor must be in \[1, 1000\]; found 0\.5 \(Lemma"),
     ({"mu_factor": 1e9}, ValidationError, r"mu_factor must be in \[1, 1000\]; found 1e\+09"),
     ({"mu_factor": True}, TYPE, r"mu_factor must be a number; found True"),
-    ({"gamma": 0}, ValidationError, r"random_scenario: gamma must be finite and > 0"),
+    ({"gamma": 0}, ValidationError, r"scenarios\.random: gamma must be finite and > 0"),
     ({"gamma": "10"}, TYPE, r"gamma must be a number; found '10'"),
     ({"disturbance": 5}, ValidationError, r"disturbance must be 'none', 'abs_sin'"),
     ({"disturbance": "wobble"}, ValidationError, r"disturbance\.kind must be one of"),
-    ({"name": 5}, TYPE, r"random_scenario: name must be a string or None; found 5"),
+    ({"name": 5}, TYPE, r"scenarios\.random: name must be a string or None; found 5"),
     ({"orders": (2,), "inputs": (1, 2), "l": 3}, ValidationError, r"no \(order, inputs\) pair"),
 ]
 
 
 @pytest.mark.parametrize(("kwargs", "error", "match"), BAD_ARGUMENTS)
 def test_every_argument_is_checked_up_front(kwargs, error, match, monkeypatch):
-    import posc_env.random_scenario as rs
+    import posc_env.scenarios.generated as rs
 
     def no_work(*args, **kw):
         raise AssertionError("work started before the arguments were checked")

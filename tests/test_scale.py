@@ -22,7 +22,7 @@ from posc_env.connectivity import certify_lambda2, inertia_error, laplacian_lamb
 from posc_env.control import check_assumptions, lambda2_lower_bound, lemma1_bound
 from posc_env.control.assumptions import check_graphs
 from posc_env.errors import DesignError, ValidationError
-from posc_env.random_scenario import random_scenario
+from posc_env.scenarios import random as random_scenario
 from posc_env.topology import Graph
 
 N = 600

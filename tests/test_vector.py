@@ -8,8 +8,8 @@ from trees import assert_same, snapshot
 
 import posc_env
 from posc_env.errors import ValidationError
-from posc_env.random_scenario import random_scenario
 from posc_env.scenarios import paper
+from posc_env.scenarios import random as random_scenario
 from posc_env.vector import vector_env
 
 RANDOM_SWITCHING = {"kind": "random", "min_dwell": 3.3, "max_dwell": 7.1}

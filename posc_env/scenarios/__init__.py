@@ -28,10 +28,10 @@ from typing import Any
 
 import numpy as np
 
-from .errors import ValidationError
-from .scenario import Scenario
-from .systems import Agent, Pattern
-from .validation import check_keys
+from ..errors import ValidationError
+from ..scenario import Scenario
+from ..systems import Agent, Pattern
+from ..validation import check_keys
 
 # --- the paper's example ----------------------------------------------------------------------
 
@@ -136,28 +136,18 @@ def published_for(scenario: Scenario, key: str) -> dict[str, np.ndarray]:
     return out
 
 
-def random(n_agents: int, seed: int | None = None, **kwargs: Any) -> Scenario:
-    """A random heterogeneous scenario for which the paper's design is feasible.
-
-    Thin alias of :func:`posc_env.random_scenario.random_scenario` (see it for every keyword:
-    orders, input sizes, ``l``, ``q``, number of types and graphs, ...). Agents of several
-    orders and input sizes, Assumptions 1--3 hold by construction, a switching set of random
-    connected graphs (spanning tree plus extra edges) and ``mu`` meeting Lemma 1.
-    """
-    from .random_scenario import random_scenario
-
-    return random_scenario(n_agents, seed, **kwargs)
+#: ``random`` and ``perturb`` are imported on first use (``random`` needs the generator-gain code).
+_LAZY = {"random": "generated", "perturb": "uncertain"}
 
 
-def perturb(scenario: Scenario, rel: float, seed: int | None = None) -> Scenario:
-    """``scenario`` with every agent's plant drawn within ``±rel`` (relative) of the nominal.
+def __getattr__(name: str) -> Any:
+    """:func:`random` (:mod:`.generated`) and :func:`perturb` (:mod:`.uncertain`): one function
+    each, imported on first use."""
+    if name in _LAZY:
+        import importlib
 
-    Thin alias of :func:`posc_env.perturb.perturb` (see it for the rules: signs and zeros kept,
-    independent draws per agent, everything but the plants unchanged).
-    """
-    from .perturb import perturb as _perturb
-
-    return _perturb(scenario, rel, seed)
+        return getattr(importlib.import_module(f"{__name__}.{_LAZY[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 # --- plain data -------------------------------------------------------------------------------

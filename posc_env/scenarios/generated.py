@@ -56,13 +56,13 @@ from typing import Any
 
 import numpy as np
 
-from .control.generator import lemma1_bound
-from .disturbance import make_disturbance
-from .errors import InputTypeError, ValidationError
-from .scenario import Scenario
-from .systems import Agent, Pattern
-from .topology import Graph
-from .validation import (
+from ..control.generator import lemma1_bound
+from ..disturbance import make_disturbance
+from ..errors import InputTypeError, ValidationError
+from ..scenario import Scenario
+from ..systems import Agent, Pattern
+from ..topology import Graph
+from ..validation import (
     Array,
     check_integer,
     check_positive_scalar,
@@ -70,7 +70,7 @@ from .validation import (
     check_time_scale,
 )
 
-#: Most agents :func:`random_scenario` builds (the lambda_2 certificate's factorisation of these
+#: Most agents :func:`random` builds (the lambda_2 certificate's factorisation of these
 #: expander-like graphs fills about N^2 / 60 entries: 75 MB and about ten seconds a graph at
 #: 20,000, growing like N^3 in time beyond).
 MAX_AGENTS = 20_000
@@ -88,10 +88,10 @@ MAX_GROWTH = 10.0
 #: grows with ``mu``.
 MAX_MU_FACTOR = 1000.0
 
-_WHERE = "random_scenario"
+_WHERE = "scenarios.random"
 
 
-def random_scenario(
+def random(
     n_agents: int,
     seed: int | None = None,
     orders: Sequence[int] = (2, 3, 4),
@@ -235,7 +235,7 @@ def _check_arguments(
     gamma: Any,
     name: Any,
 ) -> tuple[tuple[int, ...], tuple[int, ...], int | None]:
-    """Every argument of :func:`random_scenario` by type and range; returns ``orders`` and
+    """Every argument of :func:`random` by type and range; returns ``orders`` and
     ``inputs`` as tuples of int and ``n_types`` (None for the default)."""
     w = _WHERE
     N = _bounded_int(n_agents, "n_agents", 1, MAX_AGENTS, "the most agents it builds")

@@ -30,10 +30,10 @@ from typing import Any
 
 import numpy as np
 
-from .errors import ValidationError
-from .scenario import Scenario
-from .systems import Agent
-from .validation import check_real_scalar
+from ..errors import ValidationError
+from ..scenario import Scenario
+from ..systems import Agent
+from ..validation import check_real_scalar
 
 
 def perturb(scenario: Scenario, rel: float, seed: int | None = None) -> Scenario:
