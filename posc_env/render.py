@@ -246,7 +246,7 @@ def record_episode(
     ``metadata["render_fps"]``. Returns ``path`` (see :func:`save_video`).
     """
     from .errors import ValidationError
-    from .rollout import _act
+    from .rollout import act
 
     if getattr(env, "render_mode", None) != "rgb_array":
         raise ValidationError(
@@ -257,7 +257,7 @@ def record_episode(
     frames = [env.render()]
     state, start = None, True
     while env.agents:
-        actions, state = _act(policy, obs, state, start)
+        actions, state = act(policy, obs, state, start)
         start = False
         obs, *_ = env.step(actions)
         frames.append(env.render())

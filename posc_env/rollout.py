@@ -62,7 +62,9 @@ class Rollout:
         return self.x[:, self.x_start[i] : self.x_start[i + 1]]
 
 
-def _act(policy: Any, obs: dict[str, Array], state: Any, start: bool) -> tuple[dict, Any]:
+def act(policy: Any, obs: dict[str, Array], state: Any, start: bool) -> tuple[dict, Any]:
+    """One decision of any policy: ``predict(obs, state, episode_start, deterministic=True)``
+    if it has one (:class:`~posc_env.policies.PolicyPredictor`), else ``policy(obs)``."""
     if hasattr(policy, "predict"):
         return policy.predict(obs, state=state, episode_start=start, deterministic=True)
     return policy(obs), None
@@ -96,7 +98,7 @@ def rollout(
     state, start = None, True
     terminated = False
     while env.agents and (max_steps is None or len(us) < max_steps):
-        actions, state = _act(policy, obs, state, start)
+        actions, state = act(policy, obs, state, start)
         start = False
         obs, _, terms, _, infos = env.step(actions)
         # A shield (posc_env.safety) reports the input it actually applied.

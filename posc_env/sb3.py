@@ -468,6 +468,28 @@ def _normalizer_obs(normalizer: Any, obs: Array) -> Array:
     return normalizer.normalize_obs(obs)
 
 
+def _model_actions(model: Any, obs: Array, deterministic: bool) -> Array:
+    """``model.predict(obs, deterministic=...)[0]`` for a batch of Box observations, without
+    SB3's per-call bookkeeping (it switches the policy to eval mode and checks the observation
+    space on every call: 13 % of a benchmark run). The same operations in the same order, so
+    the actions are bitwise SB3's (tested); other models go through ``predict``."""
+    import torch
+
+    policy = getattr(model, "policy", None)
+    space = getattr(policy, "action_space", None)
+    if policy is None or not isinstance(space, gymnasium.spaces.Box) or obs.ndim != 2:
+        return model.predict(obs, deterministic=deterministic)[0]
+    if policy.training:
+        policy.set_training_mode(False)
+    with torch.no_grad():
+        tensor = torch.as_tensor(obs, device=policy.device)
+        actions = policy._predict(tensor, deterministic=deterministic).cpu().numpy()
+    actions = actions.reshape((-1, *space.shape))
+    if policy.squash_output:
+        return policy.unscale_action(actions)
+    return np.clip(actions, space.low, space.high)
+
+
 class SharedPolicy:
     """A model trained on :class:`SharedPolicyVecEnv` as a dict-API policy.
 
@@ -509,8 +531,9 @@ class SharedPolicy:
         deterministic: bool = False,
     ) -> tuple[dict[str, Array], Any]:
         obs = _normalizer_obs(self.normalizer, self.layout.encode(observation))
-        act, _ = self.model.predict(obs, deterministic=deterministic)
-        return self.layout.decode(act, self.action_scale), None
+        return self.layout.decode(
+            _model_actions(self.model, obs, deterministic), self.action_scale
+        ), None
 
 
 class SingleAgentPolicy:

@@ -246,3 +246,21 @@ def test_heuristics_predict_convention_and_errors():
         c.predict([1, 2])
     with pytest.raises(ValidationError, match="expected a posc_env ParallelEnv"):
         ZeroPolicy("env")
+
+
+@pytest.mark.parametrize("folder", ["ppo_s0", "sac_s0"])
+def test_shared_policy_actions_are_sb3_predicts_bitwise(folder):
+    """SharedPolicy skips SB3's per-call bookkeeping; its actions stay model.predict's."""
+    import pathlib
+
+    from posc_env import configs
+    from posc_env.sb3 import _model_actions, load_checkpoint
+
+    root = pathlib.Path(__file__).resolve().parents[1] / "checkpoints" / folder
+    policy = load_checkpoint(root, configs.make("bench-v0"))
+    obs = np.random.default_rng(1).normal(size=(8, policy.layout.obs_dim)).astype(np.float32)
+    for deterministic in (True, False):
+        policy.model.set_random_seed(3)
+        expected = policy.model.predict(obs, deterministic=deterministic)[0]
+        policy.model.set_random_seed(3)
+        np.testing.assert_array_equal(_model_actions(policy.model, obs, deterministic), expected)
