@@ -341,15 +341,7 @@ def episode_scores(r0: Any, rd: Any) -> dict[str, dict[str, float]]:
     """Per-disturbance scores of one paired episode (plus the L2 gain under "abs_sin")."""
     out = {}
     for key, r in (("none", r0), ("abs_sin", rd)):
-        s = metrics.summary(r)
-        out[key] = {
-            "ise": s["int_e2_total"],
-            "final_rms": float(np.sqrt(np.mean(np.square(s["rms_err_tail"])))),
-            "max_disagreement": s["max_disagreement"],
-            "viol_pct": 100.0 * s["positivity"]["violation_rate"],
-            "min_x": s["positivity"]["min_state"],
-            "effort": float(np.sum(s["control_effort"])),
-        }
+        out[key] = metrics.scores(r)
     out["abs_sin"]["l2_gain"] = metrics.l2_gain(rd, r0)["overall"]
     return out
 
@@ -448,13 +440,8 @@ def bootstrap_ci(
     return mean, float(lo), float(hi)
 
 
-COLUMNS = [  # key, header, format, statistic
-    ("ise", "∫‖e‖² dt", "{:.4g}", "mean"),
-    ("final_rms", "final RMS ‖e‖", "{:.3g}", "mean"),
-    ("max_disagreement", "max disagreement", "{:.3g}", "mean"),
-    ("viol_pct", "violations %", "{:.3g}", "mean"),
-    ("min_x", "min x (worst)", "{:.3g}", "min"),
-    ("effort", "∫‖u‖² dt", "{:.4g}", "mean"),
+COLUMNS = [  # key, header, format, statistic: one per posc_env.metrics.EPISODE_METRICS entry
+    (m.key, m.header, m.fmt, m.statistic) for m in metrics.EPISODE_METRICS
 ]
 L2_COLUMNS = [
     ("l2_gain", "L2 gain", "{:.3g}", "mean"),

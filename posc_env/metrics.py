@@ -1,5 +1,9 @@
 """Scores of recorded episodes (:class:`~posc_env.rollout.Rollout`).
 
+:data:`EPISODE_METRICS` is the one table of per-episode scores: :func:`summary` reports every
+entry under ``"scores"`` and the benchmark (``python -m baselines.compare``) makes a column of
+each, aggregated over episodes by the entry's ``statistic``. A new metric is one more entry.
+
 Integrals over sampled signals use the trapezoidal rule on the sample grid (error O(dt^2) for
 smooth signals), except the control effort, which is exact for zero-order-hold inputs
 (``sum_k ||u_k||^2 dt``).
@@ -7,6 +11,8 @@ smooth signals), except the control effort, which is exact for zero-order-hold i
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -84,8 +90,61 @@ def l2_gain(disturbed: Rollout, undisturbed: Rollout) -> dict[str, Any]:
     }
 
 
+@dataclass(frozen=True)
+class Metric:
+    """One per-episode score: ``score(rollout) -> float``, shown under ``header`` with
+    ``fmt``, aggregated over episodes by ``statistic`` (``"mean"``, ``"min"``, ``"max"``)."""
+
+    key: str
+    header: str
+    fmt: str
+    statistic: str
+    score: Callable[[Rollout], float]
+
+
+def _ise_total(r: Rollout) -> float:
+    return float(integral_squared_error(r).sum())
+
+
+def _final_rms(r: Rollout) -> float:
+    return float(np.sqrt(np.mean(np.square(rms_error_tail(r)))))
+
+
+def _max_disagreement(r: Rollout) -> float:
+    return float(disagreement(r).max())
+
+
+def _violation_pct(r: Rollout) -> float:
+    return 100.0 * positivity(r)["violation_rate"]
+
+
+def _min_state(r: Rollout) -> float:
+    return positivity(r)["min_state"]
+
+
+def _effort_total(r: Rollout) -> float:
+    return float(np.sum(control_effort(r)))
+
+
+#: The per-episode scores of :func:`summary` and of the benchmark's columns, in column order.
+EPISODE_METRICS: tuple[Metric, ...] = (
+    Metric("ise", "∫‖e‖² dt", "{:.4g}", "mean", _ise_total),
+    Metric("final_rms", "final RMS ‖e‖", "{:.3g}", "mean", _final_rms),
+    Metric("max_disagreement", "max disagreement", "{:.3g}", "mean", _max_disagreement),
+    Metric("viol_pct", "violations %", "{:.3g}", "mean", _violation_pct),
+    Metric("min_x", "min x (worst)", "{:.3g}", "min", _min_state),
+    Metric("effort", "∫‖u‖² dt", "{:.4g}", "mean", _effort_total),
+)
+
+
+def scores(r: Rollout) -> dict[str, float]:
+    """Every :data:`EPISODE_METRICS` score of one rollout, by key."""
+    return {m.key: m.score(r) for m in EPISODE_METRICS}
+
+
 def summary(r: Rollout, tol: float = 1e-9) -> dict[str, Any]:
-    """All scores of one rollout as plain data (lists and floats)."""
+    """All scores of one rollout as plain data (lists and floats); ``"scores"`` holds the
+    :data:`EPISODE_METRICS`."""
     ise = integral_squared_error(r)
     dis = disagreement(r)
     return {
@@ -99,4 +158,5 @@ def summary(r: Rollout, tol: float = 1e-9) -> dict[str, Any]:
         "final_disagreement": float(dis[-1]),
         "positivity": positivity(r, tol),
         "control_effort": control_effort(r).tolist(),
+        "scores": scores(r),
     }

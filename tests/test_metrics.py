@@ -120,3 +120,28 @@ def test_l2_gain_rejects_mismatched_rollouts():
         ValidationError, match=r"l2_gain: the disturbed rollout has ∫\|\|d\|\|\^2 = 0"
     ):
         metrics.l2_gain(r3, r3)
+
+
+def test_a_new_metric_is_one_table_entry(monkeypatch):
+    """One entry in EPISODE_METRICS reaches summary() and the benchmark's columns."""
+    from posc_env import metrics
+
+    env = posc_env.parallel_env(max_cycles=20)
+    r = posc_env.rollout(env, lambda obs: {a: np.zeros(1) for a in obs}, seed=0)
+    extra = metrics.Metric("steps", "steps", "{:d}", "max", lambda ro: float(len(ro.t) - 1))
+    monkeypatch.setattr(metrics, "EPISODE_METRICS", (*metrics.EPISODE_METRICS, extra))
+    s = metrics.summary(r)
+    assert s["scores"]["steps"] == 20.0
+    assert s["scores"]["ise"] == s["int_e2_total"]
+    import importlib
+    import pathlib
+
+    monkeypatch.syspath_prepend(str(pathlib.Path(__file__).resolve().parents[1]))
+
+    compare = importlib.reload(importlib.import_module("baselines.compare"))
+    assert ("steps", "steps", "{:d}", "max") in compare.table_columns("none")
+    env_d = posc_env.parallel_env(max_cycles=20, disturbance="abs_sin")
+    rd = posc_env.rollout(env_d, lambda obs: {a: np.zeros(1) for a in obs}, seed=0)
+    assert compare.episode_scores(r, rd)["abs_sin"]["steps"] == 20.0
+    monkeypatch.undo()
+    importlib.reload(compare)
