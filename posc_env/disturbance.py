@@ -38,9 +38,10 @@ a paired (disturbed / undisturbed) rollout see the same realisation, and the spe
 from __future__ import annotations
 
 import bisect
+import inspect
 import math
 from collections.abc import Callable
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -60,9 +61,23 @@ from .validation import (
 Coefficients = tuple[Array, Array, Array]
 
 
-class Disturbance:
-    """Base class. ``d(t)`` is ``self(t)``, an array of shape (q,)."""
+#: The presets by spec ``kind``: every :class:`Disturbance` subclass that sets ``kind``.
+PRESETS: dict[str, type[Disturbance]] = {}
 
+
+class Disturbance:
+    """Base class. ``d(t)`` is ``self(t)``, an array of shape (q,).
+
+    A new preset is one subclass: set the class attribute ``kind`` (its spec name) and take its
+    spec fields as keyword arguments of ``__init__(self, q, ..., where="disturbance")``; the
+    subclass is then registered in :data:`PRESETS`, its fields are read from the signature, and
+    :func:`make_disturbance` builds it from ``{"kind": kind, field: value, ...}``.
+    """
+
+    #: The spec name of a preset (None: not buildable from a spec).
+    kind: ClassVar[str | None] = None
+    #: The spec fields of a preset, read from ``__init__``'s keyword arguments.
+    fields: ClassVar[frozenset[str]] = frozenset()
     q: int
     #: Angular frequency of the harmonic part of the closed form (0 when there is none).
     omega: float = 0.0
@@ -93,11 +108,20 @@ class Disturbance:
     def spec(self) -> dict[str, Any]:
         raise NotImplementedError
 
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        if cls.__dict__.get("kind") is not None:
+            params = inspect.signature(cls.__init__).parameters
+            cls.fields = frozenset(p for p in params if p not in ("self", "q", "where"))
+            PRESETS[cls.kind] = cls
+
 
 class NoDisturbance(Disturbance):
     """``d(t) = 0``."""
 
-    def __init__(self, q: int) -> None:
+    kind = "none"
+
+    def __init__(self, q: int, where: str = "disturbance") -> None:
         self.q = q
         self._zero = np.zeros(q)
         self._zero.setflags(write=False)
@@ -118,6 +142,8 @@ class NoDisturbance(Disturbance):
 
 class AbsSin(Disturbance):
     """``d(t) = |a sin(omega t)|`` on every component (the paper: a = 1, omega = 0.01)."""
+
+    kind = "abs_sin"
 
     def __init__(
         self, q: int, amplitude: float = 1.0, frequency: float = 0.01, where: str = "disturbance"
@@ -157,6 +183,8 @@ class AbsSin(Disturbance):
 
 class Step(Disturbance):
     """``d(t) = before`` for ``t < time`` and ``value`` from ``time`` on."""
+
+    kind = "step"
 
     def __init__(
         self,
@@ -209,6 +237,8 @@ class Pulse(Disturbance):
         Explicit pulses ``[a, b)``, ``0 <= a < b``, sorted and disjoint; excludes
         ``width``/``period``/``count``.
     """
+
+    kind = "pulse"
 
     def __init__(
         self,
@@ -326,6 +356,8 @@ class Noise(Disturbance):
         Seed of the realisation (>= 0).
     """
 
+    kind = "noise"
+
     BLOCK = 1024
 
     def __init__(
@@ -417,33 +449,22 @@ def make_disturbance(spec: Any, q: int, where: str = "disturbance") -> Disturban
     if callable(spec) and not isinstance(spec, dict):
         return CallableDisturbance(q, spec, where)
     if not isinstance(spec, dict):
+        kinds = ", ".join(repr(k) for k in PRESETS)
         raise InputTypeError(
-            f"{where} must be 'none', 'abs_sin', 'step', 'pulse', 'noise', a mapping with a "
-            f"'kind', or a callable; found {spec!r}"
+            f"{where} must be one of {kinds}, a mapping with a 'kind', or a callable; "
+            f"found {spec!r}"
         )
     kind = spec.get("kind")
-    fields = {
-        "none": set(),
-        "abs_sin": {"amplitude", "frequency"},
-        "step": {"value", "time", "before"},
-        "pulse": {"level", "width", "period", "start", "count", "intervals"},
-        "noise": {"bound", "hold", "seed"},
-    }
-    if not isinstance(kind, str) or kind not in fields:
+    if not isinstance(kind, str) or kind not in PRESETS:
         raise ValidationError(
-            f"{where}.kind must be one of {', '.join(repr(k) for k in fields)}; found {kind!r}"
+            f"{where}.kind must be one of {', '.join(repr(k) for k in PRESETS)}; found {kind!r}"
         )
-    check_keys(spec, fields[kind] | {"kind"}, where, context=f" for kind {kind!r}")
+    cls = PRESETS[kind]
+    check_keys(spec, cls.fields | {"kind"}, where, context=f" for kind {kind!r}")
     args = {k: v for k, v in spec.items() if k != "kind"}
-    if kind == "none":
+    if cls is NoDisturbance:
         return NoDisturbance(q)
-    if kind == "abs_sin":
-        return AbsSin(q, where=where, **args)
-    if kind == "pulse":
-        return Pulse(q, where=where, **args)
-    if kind == "noise":
-        return Noise(q, where=where, **args)
-    return Step(q, where=where, **args)
+    return cls(q, where=where, **args)
 
 
 def _level(value: Any, name: str, q: int, where: str) -> Array:

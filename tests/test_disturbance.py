@@ -92,3 +92,36 @@ def test_env_and_vector_env_accept_the_new_kinds():
 def test_bad_specs(spec, match):
     with pytest.raises(ValidationError, match=match):
         make_disturbance(spec, 1)
+
+
+def test_a_new_disturbance_is_one_class():
+    """A subclass with ``kind`` and keyword fields is built from its spec, fields checked."""
+    from posc_env.disturbance import PRESETS, Disturbance, make_disturbance
+
+    class Constant(Disturbance):
+        """``d = level`` on every component."""
+
+        kind = "test_constant"
+
+        def __init__(self, q, level=1.0, where="disturbance"):
+            self.q, self.level = q, float(level)
+
+        def coefficients(self, t0, t1):
+            return np.full(self.q, self.level), np.zeros(self.q), np.zeros(self.q)
+
+        def spec(self):
+            return {"kind": self.kind, "level": self.level}
+
+    try:
+        assert Constant.fields == {"level"}
+        d = make_disturbance({"kind": "test_constant", "level": 2.5}, 1)
+        assert isinstance(d, Constant) and d(3.0)[0] == 2.5
+        with pytest.raises(
+            ValidationError, match=r"unknown field\(s\) \['levle'\].*did you mean 'level'"
+        ):
+            make_disturbance({"kind": "test_constant", "levle": 2.5}, 1)
+        env = posc_env.parallel_env(disturbance={"kind": "test_constant", "level": 0.5})
+        _, infos = env.reset(seed=0)
+        assert infos["agent_1"]["d"][0] == 0.5
+    finally:
+        PRESETS.pop("test_constant")
