@@ -48,8 +48,16 @@ BENCH_V0: dict[str, Any] = {
 _CONFIGS: dict[str, dict[str, Any]] = {"bench-v0": BENCH_V0}
 
 
+def _load_suites() -> None:
+    """Register the task suite's configs (``"suite-v0/..."``, :mod:`posc_env.suite`) once."""
+    import importlib
+
+    importlib.import_module(f"{__package__}.suite")
+
+
 def names() -> list[str]:
     """The registered config names."""
+    _load_suites()
     return sorted(_CONFIGS)
 
 
@@ -66,6 +74,8 @@ def register(name: str, kwargs: dict[str, Any]) -> None:
 
 def get(name: str) -> dict[str, Any]:
     """A copy of the keyword arguments registered as ``name``."""
+    if name not in _CONFIGS:
+        _load_suites()
     if name not in _CONFIGS:
         options = ", ".join(repr(n) for n in names())
         raise ValidationError(f"unknown env config {name!r}; registered: {options}")
