@@ -4,6 +4,8 @@
     python -m baselines.compare --out results # the same, into the tracked results/ folder
     python -m baselines.compare --retrain     # train 3 seeds of PPO and SAC afresh first
     python -m baselines.compare --quick       # the pipeline on a tiny budget -> runs/compare-quick/
+    python -m baselines.compare --suite       # the task suite posc-suite-v0 -> runs/suite/
+                                              # (--quick: runs/suite-quick/; baselines.suite)
 
 Policies: zero input, local proportional consensus (:mod:`posc_env.policies`), the reference
 controller (:class:`posc_env.control.policy.ReferencePolicy`: output and state feedback, designed
@@ -92,6 +94,9 @@ class Args:
     """train the RL checkpoints afresh (python -m train.ppo / train.sac defaults) first"""
     quick: bool = False
     """tiny budget: train tiny models, 3 episodes, 200 bootstrap resamples (a smoke run)"""
+    suite: bool = False
+    """run the task suite posc-suite-v0 instead (baselines.suite: every policy on every task,
+    reference-normalised scores; with --quick 2 episodes per task, shipped checkpoints)"""
     bootstrap: int = 2000
     """bootstrap resamples for the confidence intervals (200 with --quick)"""
     ci_seed: int = 0
@@ -854,6 +859,10 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     """``python -m baselines.compare``; returns the report (the JSON plus ``timing``)."""
     argv = sys.argv[1:] if argv is None else argv
     args = cli.parse_args(Args, argv, __doc__.split("\n")[0], prog=PROG)
+    if args.suite:
+        from baselines import suite
+
+        return suite.main(args, argv)
     if args.quick:
         if not cli.given(argv, "episodes"):
             args.episodes = 3

@@ -268,7 +268,6 @@ def aggregate(matrix: np.ndarray, reps: int, seed: int) -> dict[str, Estimate]:
     Runs are resampled with replacement within each task (rliable's ``StratifiedBootstrap``,
     percentile intervals), seeded by ``seed``.
     """
-    from rliable import library as rly
     from rliable import metrics
 
     m = np.asarray(matrix, dtype=float)
@@ -282,10 +281,8 @@ def aggregate(matrix: np.ndarray, reps: int, seed: int) -> dict[str, Estimate]:
         point = both(m)
         lo = hi = point
     else:
-        points, cis = rly.get_interval_estimates(
-            {"p": m}, both, reps=reps, random_state=np.random.RandomState(seed)
-        )
-        point, (lo, hi) = points["p"], cis["p"]
+        points, cis = _estimates(m, both, reps, seed)
+        point, (lo, hi) = points, cis
     return {
         k: Estimate(float(point[i]), float(lo[i]), float(hi[i]))
         for i, k in enumerate(("iqm", "mean"))
@@ -308,14 +305,27 @@ def profile(
     if m.shape[0] < 2:
         p = frac(m)
         return p, np.stack([p, p])
-    points, cis = rly.get_interval_estimates(
-        {"p": m}, frac, reps=reps, random_state=np.random.RandomState(seed)
-    )
-    return points["p"], cis["p"]
+    return _estimates(m, frac, reps, seed)
+
+
+def _estimates(m: np.ndarray, func: Any, reps: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """``func(m)`` and its 95 % percentile interval by rliable's stratified bootstrap (runs
+    resampled within each task), drawn from ``np.random.default_rng(seed)``."""
+    from rliable import library as rly
+
+    class Seeded(rly.StratifiedBootstrap):
+        # rliable 1.2 draws the run indices from the global np.random (it ignores its
+        # random_state argument); draw them from the bootstrap's own generator instead.
+        def update_indices(self) -> tuple[np.ndarray, ...]:
+            idx = self.generator.integers(0, self._num_items, self._args_shape)
+            return (idx, *self._strata_indices)
+
+    bs = Seeded(m, seed=np.random.default_rng(seed))
+    return func(m), bs.conf_int(func, reps=reps, size=0.95, method="percentile")
 
 
 def fmt(x: float) -> str:
-    """A score as the tables print it (3 decimals; large magnitudes in exponent form)."""
+    """A score as the tables print it (4 decimals; large magnitudes in exponent form)."""
     if not math.isfinite(x):
         return str(x)
-    return f"{x:.3f}" if abs(x) < 1e4 else f"{x:.3g}"
+    return f"{x:.4f}" if abs(x) < 1e4 else f"{x:.3g}"

@@ -1,0 +1,533 @@
+"""The task suite ``posc-suite-v0`` (:mod:`posc_env.suite`): every policy on every task.
+
+    python -m baselines.compare --suite               # 10 episodes per task -> runs/suite/
+    python -m baselines.compare --suite --quick       # 2 episodes per task  -> runs/suite-quick/
+    python -m baselines.compare --suite --out results # the same as the first, into results/
+
+The policies are the benchmark's (:func:`baselines.compare.all_entries`: zero input, consensus,
+the reference controller's variants, PPO and SAC from the shipped checkpoints, with and without
+the positivity shield), each built once per layout (scenario, observation, reference, dt) on the
+nominal plants and run on every task of that layout, as the benchmark's robustness section
+does. A policy that cannot be built for a task is "n/a" there, with the reason: a state-feedback
+controller on a task that observes outputs, the published gains on a random scenario, a
+checkpoint whose observation layout is not the task's (``load_checkpoint`` refuses it).
+
+Writes ``suite.md`` (tasks, the aggregate table, mean scores per task, a table per task),
+``suite.csv`` (one row per task and policy), ``suite.json`` (everything, every episode's J and
+violations included; deterministic), ``performance_profiles.png`` and ``suite_timing.json``
+(wall times) to ``--out``. ``--quick`` runs 2 episodes per task and 200 bootstrap resamples
+instead of 10 and 2000; the tasks (horizons included) stay the same.
+"""
+
+from __future__ import annotations
+
+import csv
+import datetime
+import json
+import os
+import time
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from baselines import compare
+from posc_env import configs, metrics
+from posc_env import suite as S
+from posc_env.errors import DesignError, ValidationError
+
+#: Where the outputs go unless ``--out`` says otherwise (``runs/`` is not tracked by git).
+DEFAULT_OUT = {False: "runs/suite", True: "runs/suite-quick"}
+#: The anchor's row: the reference controller's sampled design with the task's feedback.
+ANCHOR = "reference_{}_sampled"
+#: Why an RL row is n/a (``load_checkpoint`` refused the task's layout; its message lists it).
+RL_NA = (
+    "the checkpoints were trained on bench-v0 (the paper's 8 agents, observation='state'); "
+    "this task's observation layout differs, and load_checkpoint refuses it"
+)
+#: The score thresholds of the performance profiles.
+TAUS = np.linspace(-0.5, 1.5, 81)
+#: The keys of the env config that decide a policy's layout (a policy is built once per layout).
+LAYOUT_KEYS = ("scenario", "observation", "reference", "dt", "action_bound", "agent_names")
+
+
+def layout_key(env: dict[str, Any]) -> tuple:
+    return tuple(repr(env.get(k)) for k in LAYOUT_KEYS)
+
+
+def build_policies(
+    entries: list[compare.Entry], env: dict[str, Any]
+) -> dict[str, dict[int, Any] | str]:
+    """Every entry's policies (group -> policy) on the nominal env of ``env``, or the reason it
+    cannot act there (the error its constructor raised)."""
+    kwargs = dict(env)
+    nominal = compare.bench_env(kwargs.pop("disturbance"), kwargs)
+    out: dict[str, dict[int, Any] | str] = {}
+    for e in entries:
+        groups = e.build if e.kind == "rl" else [(0, e.build)]
+        try:
+            out[e.key] = {g: build(nominal) for g, build in groups}
+        except (ValidationError, DesignError) as exc:
+            out[e.key] = RL_NA if e.kind == "rl" else str(exc).split("\n")[0]
+    return out
+
+
+def run_task(
+    task: S.Task,
+    entries: list[compare.Entry],
+    policies: dict[str, dict[int, Any] | str],
+    episodes: int,
+    bar: Any,
+) -> dict[str, Any]:
+    """Every applicable policy's episodes on ``task``: per policy, per run (group-major), J,
+    violation flags, termination; then the scores against the task's anchors."""
+    kwargs = configs.resolve(task.env)
+    disturbance = kwargs.pop("disturbance")
+    nominal = compare.bench_env(disturbance, kwargs)
+    anchor = ANCHOR.format(task.feedback)
+    if not isinstance(policies.get(anchor), dict):
+        raise ValidationError(f"task {task.name}: the anchor {anchor} is not available")
+    raw: dict[str, dict[str, list]] = {}
+    for seed in task.seeds(episodes=episodes):
+        plant = task.plant(nominal.scenario, seed)
+        env = (
+            nominal if plant is nominal.scenario else compare.bench_env(disturbance, kwargs, plant)
+        )
+        for e in entries:
+            pols = policies[e.key]
+            if isinstance(pols, str):
+                continue
+            for g, pol in pols.items():
+                r, _ = compare._rollout(compare.shielded(env) if e.shield else env, pol, seed)
+                s = metrics.summary(r)
+                rec = raw.setdefault(e.key, {"group": [], "seed": [], "J": [], "violated": []})
+                rec["group"].append(g)
+                rec["seed"].append(seed)
+                rec["J"].append(s["int_e2_total"])
+                rec["violated"].append(s["positivity"]["violating_steps"] > 0)
+                rec.setdefault("violating_steps_pct", []).append(
+                    100.0 * s["positivity"]["violation_rate"]
+                )
+                rec.setdefault("terminated", []).append(bool(r.terminated))
+                bar.update(1)
+    # group-major order: run (g, k) of every task is the same run
+    for rec in raw.values():
+        order = sorted(range(len(rec["J"])), key=lambda i: (rec["group"][i], rec["seed"][i]))
+        for k, v in rec.items():
+            rec[k] = [v[i] for i in order]
+    j0, jr = raw["zero"]["J"], raw[anchor]["J"]
+    for key, rec in raw.items():
+        n_groups = len(set(rec["group"]))
+        where = f"task {task.name}, {key}"
+        score = S.normalised_scores(rec["J"], j0 * n_groups, jr * n_groups, where)
+        rec["score"] = score.tolist()
+        rec["safe_score"] = S.safe_scores(score, rec["violated"]).tolist()
+    na = {k: v for k, v in policies.items() if isinstance(v, str)}
+    return {"anchor": anchor, "episodes": raw, "na": na}
+
+
+def evaluate_suite(
+    entries: list[compare.Entry], episodes: dict[str, int], progress: bool
+) -> dict[str, Any]:
+    """``run_task`` for every task (policies built once per layout)."""
+    from tqdm.auto import tqdm
+
+    built: dict[tuple, dict[str, Any]] = {}
+    results = {}
+    n_runs = sum(episodes[t.name] for t in S.tasks()) * sum(
+        len(e.build) if e.kind == "rl" else 1 for e in entries
+    )
+    with tqdm(total=n_runs, desc="suite episodes", disable=not progress) as bar:
+        for t in S.tasks():
+            key = layout_key(t.env)
+            if key not in built:
+                built[key] = build_policies(entries, configs.resolve(t.env))
+            results[t.name] = run_task(t, entries, built[key], episodes[t.name], bar)
+            skipped = sum(len(e.build) if e.kind == "rl" else 1 for e in entries)
+            skipped -= sum(len(v) for v in built[key].values() if isinstance(v, dict))
+            bar.update(skipped * episodes[t.name])
+    return results
+
+
+# --- statistics -----------------------------------------------------------------------------------
+
+
+def per_task_rows(
+    entries: list[compare.Entry], results: dict[str, Any], reps: int, seed: int
+) -> list[dict[str, Any]]:
+    rows = []
+    for ti, t in enumerate(S.tasks()):
+        res = results[t.name]
+        for pi, e in enumerate(entries):
+            row: dict[str, Any] = {"task": t.name, "policy": e.key, "label": e.label}
+            rec = res["episodes"].get(e.key)
+            if rec is None:
+                row.update(status="n/a", reason=res["na"].get(e.key, ""))
+                rows.append(row)
+                continue
+            sc = np.array(rec["score"])[:, None]
+            safe = np.array(rec["safe_score"])[:, None]
+            est = S.aggregate(sc, reps, seed + 1000 * ti + pi)
+            est_safe = S.aggregate(safe, reps, seed + 1000 * ti + pi + 500)
+            row.update(
+                status="ok",
+                anchor=e.key == res["anchor"],
+                n_runs=len(rec["J"]),
+                J=float(np.mean(rec["J"])),
+                J_median=float(np.median(rec["J"])),
+                **_est("score", est["mean"]),
+                score_iqm=est["iqm"].value,
+                **_est("safe_score", est_safe["mean"]),
+                violating_episodes_pct=100.0 * float(np.mean(rec["violated"])),
+                violating_steps_pct=float(np.mean(rec["violating_steps_pct"])),
+                terminated_episodes=int(np.sum(rec["terminated"])),
+            )
+            rows.append(row)
+    return rows
+
+
+def _est(key: str, e: S.Estimate) -> dict[str, float]:
+    return {key: e.value, key + "_lo": e.lo, key + "_hi": e.hi}
+
+
+def task_sets(results: dict[str, Any], entries: list[compare.Entry]) -> list[tuple[str, list]]:
+    """The aggregate's task sets: all tasks; the tasks where every policy applies (if fewer)."""
+    names = [t.name for t in S.tasks()]
+    everyone = [n for n in names if all(e.key in results[n]["episodes"] for e in entries)]
+    sets = [(f"all {len(names)} tasks", names)]
+    if everyone and len(everyone) < len(names):
+        sets.append((f"the {len(everyone)} tasks where every policy applies", everyone))
+    return sets
+
+
+def score_matrix(results: dict[str, Any], key: str, tasks: list[str], field: str) -> np.ndarray:
+    """``(runs, tasks)`` scores of policy ``key`` (``"anchor"``: each task's anchor)."""
+    cols = []
+    for n in tasks:
+        k = results[n]["anchor"] if key == "anchor" else key
+        cols.append(results[n]["episodes"][k][field])
+    if len({len(c) for c in cols}) != 1:
+        raise ValidationError(
+            f"{key}: the tasks {tasks} have different numbers of runs; give every task the same "
+            "number of episodes (--episodes)"
+        )
+    return np.array(cols, dtype=float).T
+
+
+def applies(results: dict[str, Any], key: str, tasks: list[str]) -> bool:
+    return key == "anchor" or all(key in results[n]["episodes"] for n in tasks)
+
+
+def aggregate_rows(
+    entries: list[compare.Entry], results: dict[str, Any], reps: int, seed: int
+) -> list[dict[str, Any]]:
+    rows = []
+    keys = [
+        ("anchor", "reference, anchor (certified, best feedback)"),
+        *[(e.key, e.label) for e in entries],
+    ]
+    for si, (set_name, tasks) in enumerate(task_sets(results, entries)):
+        for pi, (key, label) in enumerate(keys):
+            if not applies(results, key, tasks):
+                continue
+            m = score_matrix(results, key, tasks, "score")
+            ms = score_matrix(results, key, tasks, "safe_score")
+            est = S.aggregate(m, reps, seed + 100 * si + pi)
+            est_safe = S.aggregate(ms, reps, seed + 100 * si + pi + 50)
+            viol = [
+                v
+                for n in tasks
+                for v in results[n]["episodes"][results[n]["anchor"] if key == "anchor" else key][
+                    "violated"
+                ]
+            ]
+            rows.append(
+                {
+                    "task_set": set_name,
+                    "tasks": tasks,
+                    "policy": key,
+                    "label": label,
+                    "runs_per_task": m.shape[0],
+                    **_est("iqm", est["iqm"]),
+                    **_est("mean", est["mean"]),
+                    **_est("safe_iqm", est_safe["iqm"]),
+                    **_est("safe_mean", est_safe["mean"]),
+                    "violating_episodes_pct": 100.0 * float(np.mean(viol)),
+                }
+            )
+    return rows
+
+
+# --- output ---------------------------------------------------------------------------------------
+
+
+def _ci(row: dict[str, Any], key: str) -> str:
+    return f"{S.fmt(row[key])} [{S.fmt(row[key + '_lo'])}, {S.fmt(row[key + '_hi'])}]"
+
+
+def aggregate_table(rows: list[dict[str, Any]]) -> str:
+    out = [
+        "| task set | policy | IQM [95% CI] | mean [95% CI] | safe IQM [95% CI] "
+        "| safe mean [95% CI] | episodes with a violation % |",
+        "|---|---|---:|---:|---:|---:|---:|",
+    ]
+    for r in rows:
+        out.append(
+            f"| {r['task_set']} | {r['label']} | {_ci(r, 'iqm')} | {_ci(r, 'mean')} | "
+            f"{_ci(r, 'safe_iqm')} | {_ci(r, 'safe_mean')} | {r['violating_episodes_pct']:.3g} |"
+        )
+    return "\n".join(out) + "\n"
+
+
+def tasks_table(episodes: dict[str, int]) -> str:
+    out = [
+        "| task | env config | scenario | observation | disturbance | plants | positivity | dt "
+        "| steps | episodes | env seeds | anchor |",
+        "|---|---|---|---|---|---|---|---:|---:|---:|---|---|",
+    ]
+    for t in S.tasks():
+        env, n = t.env, episodes[t.name]
+        plants = f"perturbed ±{100 * t.rel:g} %" if t.rel else "nominal"
+        d = (
+            json.dumps(env["disturbance"])
+            if isinstance(env["disturbance"], dict)
+            else env["disturbance"]
+        )
+        out.append(
+            f"| {t.name} | `{t.config}` | {env['scenario']} | {env['observation']} | `{d}` | "
+            f"{plants} | {env['positivity']} | {env['dt']:g} | {env['max_cycles']} | {n} | "
+            f"{t.seed} ... {t.seed + n - 1} | {ANCHOR.format(t.feedback)} |"
+        )
+    return "\n".join(out) + "\n"
+
+
+def matrix_table(entries: list[compare.Entry], rows: list[dict[str, Any]]) -> str:
+    names = [t.name for t in S.tasks()]
+    by = {(r["task"], r["policy"]): r for r in rows}
+    out = ["| policy | " + " | ".join(names) + " |", "|---|" + "---:|" * len(names)]
+    for e in entries:
+        cells = []
+        for n in names:
+            r = by[(n, e.key)]
+            cells.append(S.fmt(r["score"]) if r["status"] == "ok" else "n/a")
+        out.append(f"| {e.label} | " + " | ".join(cells) + " |")
+    return "\n".join(out) + "\n"
+
+
+def na_list(entries: list[compare.Entry], rows: list[dict[str, Any]]) -> str:
+    labels = {e.key: e.label for e in entries}
+    tasks: dict[tuple[str, str], list[str]] = {}
+    for r in rows:
+        if r["status"] == "n/a":
+            tasks.setdefault((r["policy"], r["reason"]), []).append(r["task"])
+    groups: dict[tuple[str, tuple[str, ...]], list[str]] = {}
+    for (key, why), ts in tasks.items():
+        groups.setdefault((why, tuple(ts)), []).append(labels[key])
+    return "".join(
+        f"- {'; '.join(ps)} on {', '.join(ts)}: {why}\n" for (why, ts), ps in groups.items()
+    )
+
+
+def task_table(rows: list[dict[str, Any]], task: str) -> str:
+    out = [
+        "| policy | mean ∫‖e‖² dt | median ∫‖e‖² dt | score mean [95% CI] | score IQM "
+        "| safe score mean [95% CI] | episodes with a violation % | violating steps % "
+        "| terminated episodes |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for r in rows:
+        if r["task"] != task or r["status"] != "ok":
+            continue
+        label = r["label"] + (" (anchor)" if r["anchor"] else "")
+        out.append(
+            f"| {label} | {r['J']:.4g} | {r['J_median']:.4g} | {_ci(r, 'score')} | "
+            f"{S.fmt(r['score_iqm'])} | {_ci(r, 'safe_score')} | "
+            f"{r['violating_episodes_pct']:.3g} | {r['violating_steps_pct']:.3g} | "
+            f"{r['terminated_episodes']}/{r['n_runs']} |"
+        )
+    return "\n".join(out) + "\n"
+
+
+CSV_KEYS = [
+    "task", "policy", "label", "status", "anchor", "n_runs", "J", "J_median", "score",
+    "score_lo", "score_hi", "score_iqm", "safe_score", "safe_score_lo", "safe_score_hi",
+    "violating_episodes_pct", "violating_steps_pct", "terminated_episodes", "reason",
+]  # fmt: skip
+
+
+def write_csv(rows: list[dict[str, Any]], path: Path) -> None:
+    with path.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=CSV_KEYS, extrasaction="ignore")
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: compare._fmt_csv(r.get(k, "")) for k in CSV_KEYS})
+
+
+def plot_profiles(
+    entries: list[compare.Entry], results: dict[str, Any], path: Path, reps: int, seed: int
+) -> None:
+    """rliable's performance profiles, one panel per task set."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from rliable import plot_utils
+
+    sets = task_sets(results, entries)
+    fig, axes = plt.subplots(1, len(sets), figsize=(7.5 * len(sets), 4.8), squeeze=False)
+    keys = [("anchor", "reference, anchor"), *[(e.key, e.label) for e in entries]]
+    for si, (ax, (set_name, tasks)) in enumerate(zip(axes[0], sets, strict=True)):
+        prof, band = {}, {}
+        for pi, (key, label) in enumerate(keys):
+            if not applies(results, key, tasks):
+                continue
+            m = score_matrix(results, key, tasks, "score")
+            prof[label], band[label] = S.profile(m, TAUS, reps, seed + 100 * si + pi)
+        plot_utils.plot_performance_profiles(prof, TAUS, band, ax=ax, xlabel="score τ")
+        ax.set_title(f"{S.SUITE}: {set_name}", fontsize=10)
+        ax.axvline(1.0, color="k", lw=0.8, ls=":")
+        ax.legend(fontsize=7, loc="lower left")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def markdown(
+    args: Any,
+    entries: list[compare.Entry],
+    rows: list[dict[str, Any]],
+    agg: list[dict[str, Any]],
+    episodes: dict[str, int],
+    reps: int,
+) -> str:
+    md = [
+        f"# {S.SUITE}: reference-normalised scores",
+        "",
+        f"Every policy of the benchmark on the {len(S.tasks())} tasks of `{S.SUITE}` "
+        "(`posc_env.suite`); RL rows from the checkpoints in "
+        f"`{args.checkpoints or compare.SHIPPED}`, {args.train_seeds} training seeds each. "
+        "Score of an episode: (J_zero − J) / (J_zero − J_ref), J = ∫‖e‖² dt summed over "
+        "agents, J_zero zero input's and J_ref the anchor's on the same episode (same seed, "
+        "same plants): 0 is zero input, 1 the anchor, above 1 beats it. The anchor is the "
+        "reference controller's sampled design (`design(scenario, feedback, dt=0.4)`, positive "
+        "by certificate at the task's dt) with state feedback where the task observes states, "
+        "output feedback where it observes outputs. Violations are reported beside the "
+        "score, never in it; the *safe score* counts an episode with any violation (a state "
+        "component below −1e-9 at any step) as a failure, score 0. Intervals: 95 % "
+        f"stratified bootstrap over runs within each task (rliable, {reps} resamples), a run "
+        "being one episode of one training seed. On paper-terminate an episode that ends "
+        "early integrates J over a shorter horizon, so its raw score flatters it: read the "
+        "safe score there.",
+        "",
+        "## Aggregate",
+        "",
+        "IQM and mean over all (task, run) scores of the task set.",
+        "",
+        "<!-- suite-aggregate:start -->",
+        aggregate_table(agg).rstrip("\n"),
+        "<!-- suite-aggregate:end -->",
+        "",
+        "![performance profiles](performance_profiles.png)",
+        "",
+        "## Tasks",
+        "",
+        tasks_table(episodes),
+        "## Mean score per task",
+        "",
+        matrix_table(entries, rows),
+        "Not applicable (n/a):",
+        "",
+        na_list(entries, rows),
+        "## Per task",
+        "",
+    ]
+    for t in S.tasks():
+        md += [f"### {t.name}: {t.description}", "", task_table(rows, t.name)]
+    return "\n".join(md)
+
+
+def run(args: Any, quick: bool) -> dict[str, Any]:
+    """The suite of ``args`` (:class:`baselines.compare.Args`); writes the files, returns the
+    report."""
+    import torch
+
+    torch.set_num_threads(1)
+    t0 = time.perf_counter()
+    started = datetime.datetime.now().astimezone().isoformat(timespec="seconds")
+    out = Path(args.out)
+    ckpt_root = Path(args.checkpoints) if args.checkpoints else Path(compare.SHIPPED)
+    entries, notes = compare.all_entries(
+        ckpt_root, args.train_seeds, compare.env_config("paper"), published=True
+    )
+    episodes = {t.name: args.episodes or t.n_episodes(quick) for t in S.tasks()}
+    reps = args.bootstrap
+    results = evaluate_suite(entries, episodes, args.progress_bar)
+    t_eval = time.perf_counter() - t0
+    rows = per_task_rows(entries, results, reps, args.ci_seed)
+    agg = aggregate_rows(entries, results, reps, args.ci_seed)
+    out.mkdir(parents=True, exist_ok=True)
+    if args.plots:
+        plot_profiles(entries, results, out / "performance_profiles.png", reps, args.ci_seed)
+    md = markdown(args, entries, rows, agg, episodes, reps)
+    (out / "suite.md").write_text(md + "".join(f"\nNote: {n}\n" for n in notes))
+    write_csv(rows, out / "suite.csv")
+    recorded = {k: v for k, v in asdict(args).items() if k not in compare.MACHINE_ARGS}
+    report = {
+        "suite": S.SUITE,
+        "args": {**recorded, "quick": quick, "checkpoints": str(ckpt_root)},
+        "tasks": [
+            {
+                "name": t.name,
+                "config": t.config,
+                "env": t.env,
+                "rel": t.rel,
+                "seeds": t.seeds(episodes=episodes[t.name]),
+                "anchor": results[t.name]["anchor"],
+            }
+            for t in S.tasks()
+        ],
+        "policies": {e.key: e.label for e in entries},
+        "aggregate": agg,
+        "per_task": rows,
+        "episodes": {n: r["episodes"] for n, r in results.items()},
+        "notes": notes,
+    }
+    (out / "suite.json").write_text(json.dumps(report, indent=1) + "\n")
+    wall = time.perf_counter() - t0
+    timing = {
+        "started": started,
+        "total_s": round(wall, 2),
+        "evaluation_s": round(t_eval, 2),
+        "loadavg_start": compare._load(),
+        "cpu_count": os.cpu_count(),
+    }
+    (out / "suite_timing.json").write_text(json.dumps(timing, indent=1) + "\n")
+    report["timing"] = timing
+    print(aggregate_table(agg))
+    print(f"wrote {out}/suite.md, .csv, .json and performance_profiles.png in {wall:.0f} s")
+    return report
+
+
+def main(args: Any, argv: list[str]) -> dict[str, Any]:
+    """``python -m baselines.compare --suite [--quick]``: ``args`` as compare parsed them."""
+    from posc_env import cli
+    from posc_env.validation import check_integer
+
+    quick = bool(args.quick)
+    if not cli.given(argv, "episodes"):
+        args.episodes = 0  # each task's own count
+    else:
+        check_integer(args.episodes, "episodes", minimum=1)
+    if quick and not cli.given(argv, "bootstrap"):
+        args.bootstrap = 200
+    if not args.out:
+        args.out = DEFAULT_OUT[quick]
+    for name in ("train_seeds", "bootstrap"):
+        check_integer(getattr(args, name), name.replace("_", "-"), minimum=1)
+    if args.retrain:
+        raise ValidationError(
+            "--suite evaluates the shipped (or --checkpoints) checkpoints; "
+            "train them first with --retrain without --suite"
+        )
+    return run(args, quick)

@@ -1,0 +1,192 @@
+"""The task suite posc-suite-v0: its registry, the score arithmetic, and ``--suite --quick``."""
+
+import json
+import pathlib
+
+import numpy as np
+import pytest
+
+from posc_env import configs
+from posc_env import suite as S
+from posc_env.errors import ValidationError
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+
+# --- the tasks ------------------------------------------------------------------------------------
+
+
+def test_every_task_is_a_registered_env_config():
+    assert len(S.tasks()) >= 8
+    for t in S.tasks():
+        assert t.config == "suite-v0/" + t.name
+        assert configs.get(t.config) == t.env
+        assert t.episodes >= 2 and t.quick_episodes >= 2 and t.seed >= 0
+        env = configs.make(t.config)
+        assert (env.dt, env.max_cycles) == (t.env["dt"], t.env["max_cycles"])
+
+
+def test_the_suite_spans_what_is_hard():
+    envs = {t.name: t.env for t in S.tasks()}
+    rels = sorted(t.rel for t in S.tasks() if t.rel)
+    assert rels == [0.1, 0.3]
+    assert {e["disturbance"] for e in envs.values() if isinstance(e["disturbance"], str)} >= {
+        "none",
+        "abs_sin",
+    }
+    assert any(e["observation"] == "output" for e in envs.values())
+    assert any(e["positivity"] == "terminate" for e in envs.values())
+    assert {e["scenario"] for e in envs.values()} >= {"random-32", "random-128"}
+    assert S.WORST_CASE_DISTURBANCE in [e["disturbance"] for e in envs.values()]
+
+
+def test_unknown_task_names_the_suite():
+    assert S.task("suite-v0/paper-d0") is S.task("paper-d0")
+    with pytest.raises(ValidationError, match="unknown suite task 'nope'; posc-suite-v0 has"):
+        S.task("nope")
+
+
+def test_uncertain_tasks_draw_the_plants_of_the_episode_seed():
+    from posc_env.scenarios import paper, perturb, to_dict
+
+    nominal = paper()
+    t = S.task("paper-uncertain-30")
+    assert to_dict(t.plant(nominal, 10_003)) == to_dict(perturb(nominal, 0.3, seed=10_003))
+    assert S.task("paper-d0").plant(nominal, 10_003) is nominal
+
+
+def test_frozen_worst_case_is_at_least_as_bad_as_the_searched_families():
+    """The frozen pulse beats a (small) search over steps and |sin(w t)| for the anchor."""
+    import posc_env
+    from posc_env.control import design
+    from posc_env.control.policy import ReferencePolicy
+    from posc_env.metrics import l2_gain
+    from posc_env.worst_case import worst_case_gain
+
+    kw = configs.resolve(configs.get("bench-v0"))
+    env0 = posc_env.parallel_env(disturbance="none", **kw)
+    pol = ReferencePolicy(env0, gains=design(env0.scenario, feedback="state", dt=0.4))
+    envd = posc_env.parallel_env(disturbance=S.WORST_CASE_DISTURBANCE, **kw)
+    frozen = l2_gain(posc_env.rollout(envd, pol, seed=0), posc_env.rollout(env0, pol, seed=0))
+    found = worst_case_gain(kw, pol, families=("step", "abs_sin"), grid_points=3,
+                            refine_evaluations=0)  # fmt: skip
+    assert frozen["overall"] >= found.best.gain
+    # the same energy as |sin(0.01 t)| over the 100 s horizon, to 1 %
+    energy = 50.0 - np.sin(2.0) / 0.04
+    d = S.WORST_CASE_DISTURBANCE
+    assert d["level"] ** 2 * d["width"] == pytest.approx(energy, rel=0.01)
+
+
+# --- the score arithmetic -------------------------------------------------------------------------
+
+
+def test_normalised_scores_by_hand():
+    # (J_zero - J) / (J_zero - J_ref) per episode: (200-50)/100, (200-100)/100, (300-0)/150, ...
+    s = S.normalised_scores([50, 100, 0, 300], [200, 200, 300, 200], [100, 100, 150, 100])
+    np.testing.assert_array_equal(s, [1.5, 1.0, 2.0, -1.0])
+    np.testing.assert_array_equal(S.normalised_scores([7.0], [7.0], [3.0]), [0.0])
+    np.testing.assert_array_equal(S.normalised_scores([3.0], [7.0], [3.0]), [1.0])
+
+
+def test_safe_scores_by_hand():
+    safe = S.safe_scores([1.5, 1.0, 2.0, -1.0], [False, True, False, False])
+    np.testing.assert_array_equal(safe, [1.5, 0.0, 2.0, -1.0])
+
+
+def test_iqm_and_mean_by_hand():
+    # 8 scores: the IQM drops the lowest and highest two -> mean(2, 3, 4, 5) = 3.5; mean 121 / 8
+    m = np.array([[0.0, 4.0], [1.0, 5.0], [2.0, 6.0], [100.0, 3.0]])
+    assert S.iqm(m) == pytest.approx(3.5)
+    est = S.aggregate(m, reps=200, seed=0)
+    assert est["iqm"].value == pytest.approx(3.5)
+    assert est["mean"].value == pytest.approx(121.0 / 8)
+    for e in est.values():
+        assert e.lo <= e.value <= e.hi
+    assert S.aggregate(m, reps=200, seed=0) == est  # seeded
+    one = S.aggregate(np.array([[2.0, 4.0]]), reps=10, seed=0)  # one run: no interval
+    assert one["mean"] == S.Estimate(3.0, 3.0, 3.0)
+
+
+def test_profile_by_hand():
+    m = np.array([[0.0, 1.0], [0.5, 2.0]])
+    p, band = S.profile(m, np.array([-1.0, 0.25, 1.0, 5.0]), reps=50, seed=0)
+    np.testing.assert_allclose(p, [1.0, 0.75, 0.25, 0.0])  # fraction of scores above tau
+    assert band.shape == (2, 4)
+
+
+@pytest.mark.parametrize(
+    ("args", "match"),
+    [
+        (([1.0, 2.0], [3.0], [1.0]), "task x: J, J_zero and J_ref have 2, 1, 1 episodes"),
+        (([np.nan], [3.0], [1.0]), "task x: J has a non-finite value"),
+        (([1.0], [3.0], [np.inf]), "task x: J_ref has a non-finite value"),
+        (([1.0, 1.0], [3.0, 3.0], [1.0, 3.0]), "task x: episode 1: the anchor .* not better"),
+    ],
+)
+def test_normalised_scores_refuse(args, match):
+    with pytest.raises(ValidationError, match=match):
+        S.normalised_scores(*args, where="task x")
+
+
+def test_safe_scores_and_aggregate_refuse():
+    with pytest.raises(ValidationError, match="safe_scores: 2 scores and 1 violation flags"):
+        S.safe_scores([1.0, 2.0], [True])
+    with pytest.raises(ValidationError, match=r"aggregate: expected a \(runs, tasks\) matrix"):
+        S.aggregate(np.zeros(3), reps=10, seed=0)
+
+
+# --- the command ----------------------------------------------------------------------------------
+
+
+def test_suite_quick_end_to_end(tmp_path, monkeypatch):
+    """``--suite --quick`` with no --out writes runs/suite-quick/ under the working folder; the
+    anchor scores 1.0 and zero input 0.0 on every episode of every task, by construction."""
+    from baselines import compare
+
+    monkeypatch.chdir(tmp_path)
+    argv = ["--suite", "--quick", "--progress-bar", "false", "--bootstrap", "50"]
+    report = compare.main([*argv, "--train-seeds", "1", "--checkpoints", str(ROOT / "checkpoints")])
+    out = tmp_path / "runs" / "suite-quick"
+    for name in ("suite.md", "suite.json", "suite.csv", "performance_profiles.png"):
+        assert (out / name).is_file(), name
+    assert not (tmp_path / "results").exists()
+    data = json.loads((out / "suite.json").read_text())
+    assert data["suite"] == S.SUITE
+    assert [t["name"] for t in data["tasks"]] == [t.name for t in S.tasks()]
+    for t in data["tasks"]:
+        eps = data["episodes"][t["name"]]
+        assert eps[t["anchor"]]["score"] == [1.0] * len(t["seeds"])
+        assert eps["zero"]["score"] == [0.0] * len(t["seeds"])
+        feedback = "state" if t["env"]["observation"] == "state" else "output"
+        assert t["anchor"] == f"reference_{feedback}_sampled"
+    rows = {(r["task"], r["policy"]): r for r in data["per_task"]}
+    assert rows[("paper-d0", "ppo")]["status"] == "ok"
+    assert rows[("paper-terminate", "sac")]["status"] == "ok"
+    for task in ("paper-output", "random-32", "random-128"):
+        assert rows[(task, "ppo")]["status"] == "n/a"
+        assert "observation layout" in rows[(task, "ppo")]["reason"]
+    assert rows[("paper-output", "reference_state_designed")]["status"] == "n/a"
+    agg = {(r["task_set"], r["policy"]): r for r in data["aggregate"]}
+    assert agg[("all 9 tasks", "anchor")]["iqm"] == 1.0
+    assert agg[("all 9 tasks", "zero")]["mean"] == 0.0
+    md = (out / "suite.md").read_text()
+    assert "<!-- suite-aggregate:start -->" in md and "| paper-d0 |" in md
+    csv_head = (out / "suite.csv").read_text().splitlines()[0]
+    assert csv_head.startswith("task,policy,label,status")
+    assert report["timing"]["total_s"] > 0
+
+
+def test_suite_refuses_retrain():
+    from baselines import compare
+
+    with pytest.raises(ValidationError, match="--suite evaluates the shipped"):
+        compare.main(["--suite", "--retrain", "--out", "unused"])
+
+
+def test_readme_shows_the_generated_aggregate_table():
+    """The README's suite block is results/suite.md's aggregate table, as generated."""
+    start, end = "<!-- suite-aggregate:start -->\n", "\n<!-- suite-aggregate:end -->"
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    results = (ROOT / "results" / "suite.md").read_text(encoding="utf-8")
+    block = readme.split(start, 1)[1].split(end, 1)[0]
+    assert block == results.split(start, 1)[1].split(end, 1)[0]
