@@ -124,7 +124,7 @@ BAD_ARGUMENTS = [
     ({"mu_factor": True}, TYPE, r"mu_factor must be a number; found True"),
     ({"gamma": 0}, ValidationError, r"scenarios\.random: gamma must be finite and > 0"),
     ({"gamma": "10"}, TYPE, r"gamma must be a number; found '10'"),
-    ({"disturbance": 5}, ValidationError, r"disturbance must be 'none', 'abs_sin'"),
+    ({"disturbance": 5}, ValidationError, r"disturbance must be one of 'none', 'abs_sin'"),
     ({"disturbance": "wobble"}, ValidationError, r"disturbance\.kind must be one of"),
     ({"name": 5}, TYPE, r"scenarios\.random: name must be a string or None; found 5"),
     ({"orders": (2,), "inputs": (1, 2), "l": 3}, ValidationError, r"no \(order, inputs\) pair"),
