@@ -769,6 +769,7 @@ def run(args: Args) -> dict[str, Any]:
         "x(0) = e_k on every agent, xi(0) = 0, w(0) = 0, d = 0, one episode per k.",
         "",
         certificate_table(entries, env_cfg),
+        "",
         "#### What the positivity shield cost",
         "",
         "The shield (`posc_env.safety.positivity_shield`) replaces each action by the closest "
