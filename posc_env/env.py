@@ -147,7 +147,7 @@ class PositiveConsensusEnv(ParallelEnv):
     PositiveConsensusEnv(scenario='paper', N=8, dt=0.1, max_cycles=100)
     >>> obs, infos = env.reset(seed=0)
     >>> env.observation_space("agent_1")
-    Box(-inf, [inf inf inf inf inf inf inf  7.], (8,), float32)
+    Box([-inf -inf -inf -inf -inf -inf -inf   0.], [inf inf inf inf inf inf inf  7.], (8,), float32)
     >>> env.action_space("agent_1")
     Box(-1000.0, 1000.0, (1,), float32)
     >>> sorted(infos["agent_1"])

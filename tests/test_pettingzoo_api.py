@@ -67,3 +67,30 @@ def test_rgb_array_frame_shows_graph_and_outputs():
     assert frame.shape == blank.shape
     assert (frame != blank).any()  # the output panel has grown
     env.close()
+
+
+@pytest.mark.parametrize("agent_names", ["index", "type"])
+@pytest.mark.parametrize("observation", ["state", "output"])
+def test_api_suite_on_random_heterogeneous_multi_input_scenario(observation, agent_names):
+    """The whole suite, state_test included, on agents of several orders and input sizes."""
+    from pettingzoo.test import parallel_seed_test, state_test
+
+    from posc_env import scenarios
+
+    sc = scenarios.random(7, seed=5, orders=(2, 3, 4), inputs=(1, 2, 3))
+    assert len({a.m for a in sc.agents}) > 1 and len({a.n for a in sc.agents}) > 1
+    kw = dict(scenario=sc, observation=observation, agent_names=agent_names, max_cycles=30)
+    parallel_api_test(posc_env.parallel_env(**kw), num_cycles=30)
+    parallel_seed_test(lambda: posc_env.parallel_env(**kw))
+    api_test(posc_env.env(**kw), num_cycles=30)
+    state_test(posc_env.env(**kw), posc_env.raw_env(**kw))
+
+
+def test_env_docstring_example_runs():
+    """The Arguments example of PositiveConsensusEnv's manual, as a doctest (CartPole style)."""
+    import doctest
+    import importlib
+
+    env_module = importlib.import_module("posc_env.env")  # posc_env.env is also the AEC factory
+    result = doctest.testmod(env_module, optionflags=doctest.NORMALIZE_WHITESPACE)
+    assert result.attempted >= 5 and result.failed == 0
