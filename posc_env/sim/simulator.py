@@ -222,7 +222,13 @@ class Simulator:
         # Staging: spans of the Z rows read (a short gap of unread rows is cast along with its
         # neighbours: one call instead of two), then the degrees and the zero row.
         used = np.unique(gidx[gidx < r])
-        cuts = np.flatnonzero(np.diff(used) * self.num_envs > STAGE_GAP) + 1
+        # The input rows of a fresh Z are not written until the next step's actions: never
+        # cast them (uninitialised memory can be out of float32 range), cut the spans there.
+        inputs = np.zeros(r + 1, dtype=np.intp)
+        for key in ("u", "u2"):
+            inputs[self._sl[key]] = 1
+        unread_inputs = np.cumsum(inputs)[used[1:] - 1] - np.cumsum(inputs)[used[:-1]] > 0
+        cuts = np.flatnonzero((np.diff(used) * self.num_envs > STAGE_GAP) | unread_inputs) + 1
         bounds = zip(np.r_[0, cuts], np.r_[cuts, len(used)], strict=True)
         stage_of = np.full(zero + 1, -1, dtype=np.intp)
         self._stage_runs = []
