@@ -177,9 +177,9 @@ def certificate_table(entries: list[Entry], env_cfg: dict[str, Any]) -> str:
     env = bench_env("none", env_cfg)
     dt = env.dt
     lines = [
-        f"| policy | positive by certificate at dt = {dt:g} | adversarial starts: min state "
-        "| violating agent-steps [%] |",
-        "|---|---|---:|---:|",
+        f"| policy | positive by certificate at dt = {dt:g} | certified L2 gain (loop) "
+        "| adversarial starts: min state | violating agent-steps [%] |",
+        "|---|---|---|---:|---:|",
     ]
     for e in entries:
         if e.kind != "reference":
@@ -200,7 +200,12 @@ def certificate_table(entries: list[Entry], env_cfg: dict[str, Any]) -> str:
                 low = min(float(env.agent_state(a).min()) for a in env.possible_agents)
                 worst = min(worst, low)
         cert = "no" if pol.uncertified else "yes"
-        lines.append(f"| {e.label} | {cert} | {worst:.3g} | {100.0 * bad / max(total, 1):.3g} |")
+        info = pol.design.info
+        loop = "sampled, z = 1" if info.get("discretisation") == "sampled" else "continuous-time"
+        gain = f"{max(info['l2_gain'].values()):.3g} ({loop})" if info.get("l2_gain") else "-"
+        lines.append(
+            f"| {e.label} | {cert} | {gain} | {worst:.3g} | {100.0 * bad / max(total, 1):.3g} |"
+        )
     return "\n".join(lines)
 
 
@@ -766,7 +771,10 @@ def run(args: Args) -> dict[str, Any]:
         "",
         "Positive by certificate: the exact one-step matrix of the held loop at this dt is "
         "nonnegative (`Design.info['sampled']`, docs/reproduction.md). Adversarial starts: "
-        "x(0) = e_k on every agent, xi(0) = 0, w(0) = 0, d = 0, one episode per k.",
+        "x(0) = e_k on every agent, xi(0) = 0, w(0) = 0, d = 0, one episode per k. Certified L2 "
+        "gain: the largest per-type gain the design verified, of the continuous-time loop for "
+        "the continuous designs and of the sampled loop (its gain at z = 1) for the sampled "
+        "design; the empirical gains are the L2 gain column above.",
         "",
         certificate_table(entries, env_cfg),
         "",
