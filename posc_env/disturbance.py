@@ -462,8 +462,6 @@ def make_disturbance(spec: Any, q: int, where: str = "disturbance") -> Disturban
     cls = PRESETS[kind]
     check_keys(spec, cls.fields | {"kind"}, where, context=f" for kind {kind!r}")
     args = {k: v for k, v in spec.items() if k != "kind"}
-    if cls is NoDisturbance:
-        return NoDisturbance(q)
     return cls(q, where=where, **args)
 
 

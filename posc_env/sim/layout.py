@@ -62,7 +62,7 @@ class Layout:
         """Where each part sits in agent ``i``'s observation vector."""
         out, k = {}, 0
         for key, size in self.parts[i]:
-            out["neighbours" if key == "neighbours" else key] = slice(k, k + size)
+            out[key] = slice(k, k + size)
             k += size
         return out
 

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import gymnasium
@@ -104,12 +104,10 @@ class Simulator:
     """
 
     def __init__(self, config: EnvConfig, num_envs: int, padded: bool = True) -> None:
-        self.config = config
+        config.expose(self)
         self.num_envs = E = num_envs
         self.padded = padded
-        self.scenario = sc = config.scenario
-        self.disturbance = config.disturbance
-        self.dt = config.dt
+        sc = config.scenario
         self.layout = Layout(config)
         self.engine = eng = Engine(sc, config.disturbance)
         self.N = N = sc.n_agents
@@ -550,14 +548,10 @@ class Simulator:
 
     # --- stepping pieces ------------------------------------------------------------------------
 
-    def put_actions(self, actions: Any) -> None:
-        """Check padded actions (E, N, act_dim) and hold them as the next step's inputs."""
-        self._put_actions(actions, self._Z)
-
-    def put_inputs(self, U: Array, who: Sequence[Any] | None = None) -> None:
-        """Check the stacked inputs ``U`` (M, E) float64 (clipped to the action bound, NaN or
+    def put_inputs(self, U: Array, who: Callable[[int, int], Any] | None = None) -> None:
+        """Check the stacked inputs ``U`` (M, E), numeric (clipped to the action bound, NaN or
         infinite values refused naming the agent) and hold them as the next step's inputs.
-        ``who`` gives each agent's original action for the error message."""
+        ``who(copy, agent)`` gives the original action for the error message."""
         b = self.config.action_bound
         if _max(U, axis=None) <= b and _min(U, axis=None) >= -b:  # NaN fails both
             self._set_inputs(self._Z, U)
@@ -586,8 +580,8 @@ class Simulator:
         self._set_inputs(self._Z, U)
         self._clipped = np.logical_or.reduceat(over, self.engine.u_start[:-1], axis=0)
 
-    def _put_actions(self, actions: Any, Z: Array) -> None:
-        """Check the actions and write the clipped inputs into the ``u`` rows of ``Z``."""
+    def put_actions(self, actions: Any) -> None:
+        """Check padded actions (E, N, act_dim) and hold them as the next step's inputs."""
         E, N, D = self.num_envs, self.N, self.act_dim
         try:
             a = np.asarray(actions)
@@ -605,12 +599,7 @@ class Simulator:
         flat = a.reshape(E, N * D)
         if self._u_pad:
             flat = flat[:, self._u_cols]
-        b = self.config.action_bound
-        if _max(flat, axis=None) <= b and _min(flat, axis=None) >= -b:  # NaN fails both
-            self._set_inputs(Z, flat.T)
-            self._clipped = self._noclip
-            return
-        self._clip_inputs(flat.T.astype(np.float64), lambda c, i: a[c, i, : self.engine.m[i]])
+        self.put_inputs(flat.T, lambda c, i: a[c, i, : self.engine.m[i]])
 
     def _set_inputs(self, Z: Array, U: Array) -> None:
         """Write the stacked inputs ``U`` (M, E) into their two blocks of ``Z``."""

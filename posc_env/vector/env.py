@@ -67,7 +67,7 @@ import numpy as np
 from ..env import PositiveConsensusEnv
 from ..errors import ValidationError
 from ..sim import Simulator, make_config
-from ..validation import Array
+from ..validation import Array, check_integer
 
 __all__ = ["VectorPositiveConsensusEnv", "vector_env"]
 
@@ -78,12 +78,6 @@ def vector_env(num_envs: int, **kwargs: Any) -> VectorPositiveConsensusEnv:
     See :class:`VectorPositiveConsensusEnv` and the module docstring.
     """
     return VectorPositiveConsensusEnv(num_envs, **kwargs)
-
-
-def _check_count(value: Any, name: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-        raise ValidationError(f"{name} must be a positive integer; found {value!r}")
-    return int(value)
 
 
 class VectorPositiveConsensusEnv(Simulator):
@@ -115,7 +109,7 @@ class VectorPositiveConsensusEnv(Simulator):
     render_mode = None
 
     def __init__(self, num_envs: int, **kwargs: Any) -> None:
-        E = _check_count(num_envs, "num_envs")
+        E = check_integer(num_envs, "num_envs", minimum=1)
         if kwargs.get("render_mode") is not None:
             raise ValidationError(
                 "vector_env does not render; render one copy with posc_env.parallel_env"
@@ -125,7 +119,6 @@ class VectorPositiveConsensusEnv(Simulator):
         super().__init__(config, E, padded=True)
         self._env: PositiveConsensusEnv | None = None
         self.possible_agents = list(self.layout.names)
-        config.expose(self)
         b = config.action_bound
         N, D, dtype = self.N, self.obs_dim, self.layout.dtype
         self.single_observation_space = gymnasium.spaces.Box(-np.inf, np.inf, (N, D), dtype=dtype)
