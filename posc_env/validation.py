@@ -256,8 +256,15 @@ def check_real_scalar(value: Any, name: str, where: str = "") -> float:
     return v
 
 
-def check_integer(value: Any, name: str, where: str = "", minimum: int | None = None) -> int:
-    """A Python or numpy integer (not a bool, float or string), at least ``minimum``."""
+def check_integer(
+    value: Any,
+    name: str,
+    where: str = "",
+    minimum: int | None = None,
+    maximum: int | None = None,
+) -> int:
+    """A Python or numpy integer (not a bool, float or string), at least ``minimum`` and at most
+    ``maximum``."""
     desc = {None: "an integer", 0: "a nonnegative integer", 1: "a positive integer"}.get(
         minimum, f"an integer >= {minimum}"
     )
@@ -265,6 +272,10 @@ def check_integer(value: Any, name: str, where: str = "", minimum: int | None = 
         raise InputTypeError(f"{_prefix(where)}{name} must be {desc}; found {_describe(value)}")
     if minimum is not None and value < minimum:
         raise ValidationError(f"{_prefix(where)}{name} must be {desc}; found {int(value)}")
+    if maximum is not None and value > maximum:
+        raise ValidationError(
+            f"{_prefix(where)}{name} must be at most {maximum}; found {_describe(int(value))}"
+        )
     return int(value)
 
 

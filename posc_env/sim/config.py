@@ -23,6 +23,7 @@ from ..scenario import Scenario
 from ..validation import check_choice, check_integer, check_positive_scalar
 
 __all__ = [
+    "MAX_CYCLES",
     "MAX_PATTERN_GROWTH",
     "MAX_PIECES_PER_STEP",
     "EnvConfig",
@@ -32,6 +33,8 @@ __all__ = [
 
 #: At most this many pieces (disturbance breakpoints, switching instants) per step on average.
 MAX_PIECES_PER_STEP = 10_000
+#: Steps per episode at most (an episode's horizon ``dt * max_cycles`` must be a float).
+MAX_CYCLES = 10**12
 #: The pattern may grow to at most this size within an episode (errors squared stay finite).
 MAX_PATTERN_GROWTH = 1e100
 #: float32 observations: the largest magnitude that is still finite in float32, with a margin
@@ -150,7 +153,7 @@ def make_config(
     """Check the env's keyword arguments (see :class:`posc_env.PositiveConsensusEnv`)."""
     sc = resolve_scenario(scenario)
     dt = check_positive_scalar(dt, "dt")
-    max_cycles = check_integer(max_cycles, "max_cycles", minimum=1)
+    max_cycles = check_integer(max_cycles, "max_cycles", minimum=1, maximum=MAX_CYCLES)
     bound = check_positive_scalar(action_bound, "action_bound")
     if bound > float(np.finfo(np.float32).max):
         raise ValidationError(
