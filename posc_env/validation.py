@@ -273,8 +273,9 @@ def check_integer(
     if minimum is not None and value < minimum:
         raise ValidationError(f"{_prefix(where)}{name} must be {desc}; found {int(value)}")
     if maximum is not None and value > maximum:
+        limit = maximum if maximum < 10**15 else f"{maximum:.0e}"
         raise ValidationError(
-            f"{_prefix(where)}{name} must be at most {maximum}; found {_describe(int(value))}"
+            f"{_prefix(where)}{name} must be at most {limit}; found {_describe(int(value))}"
         )
     return int(value)
 

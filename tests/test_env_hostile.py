@@ -199,10 +199,11 @@ def test_parallel_env_memory_per_agent_is_flat_in_n():
     assert per_agent[1] < 1.5 * per_agent[0], per_agent
 
 
-@pytest.mark.parametrize("max_cycles", [10**13, 10**400])
+@pytest.mark.parametrize("max_cycles", [10**101, 10**400])
 def test_max_cycles_beyond_a_float_horizon_is_refused(max_cycles):
     """Found by the env property test: a huge max_cycles overflowed dt * max_cycles."""
-    with pytest.raises(ValidationError, match=r"max_cycles must be at most 1000000000000; found"):
+    message = r"max_cycles must be at most 1e\+100; found an integer of about 10\^"
+    with pytest.raises(ValidationError, match=message):
         posc_env.parallel_env(max_cycles=max_cycles)
-    with pytest.raises(ValidationError, match=r"max_cycles must be at most 1000000000000; found"):
+    with pytest.raises(ValidationError, match=message):
         vector_env(2, max_cycles=max_cycles)

@@ -33,8 +33,9 @@ __all__ = [
 
 #: At most this many pieces (disturbance breakpoints, switching instants) per step on average.
 MAX_PIECES_PER_STEP = 10_000
-#: Steps per episode at most (an episode's horizon ``dt * max_cycles`` must be a float).
-MAX_CYCLES = 10**12
+#: Steps per episode at most: the horizon ``dt * max_cycles`` must be a float (longer episodes
+#: are then refused by the pattern-growth check with their own message).
+MAX_CYCLES = 10**100
 #: The pattern may grow to at most this size within an episode (errors squared stay finite).
 MAX_PATTERN_GROWTH = 1e100
 #: float32 observations: the largest magnitude that is still finite in float32, with a margin
