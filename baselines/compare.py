@@ -62,7 +62,6 @@ PROG = "python -m baselines.compare"
 REPO = Path(__file__).resolve().parent.parent
 DISTURBANCES = ("none", "abs_sin")
 D_LABEL = {"none": "d = 0", "abs_sin": "d = |sin(0.01 t)|"}
-RL_ALGOS = ("ppo", "sac")
 #: Relative plant perturbations of the robustness section.
 ROBUST_RELS = (0.1, 0.3)
 #: The env config every policy is evaluated on (and the train scripts train on).
@@ -127,6 +126,52 @@ class Entry:
     kind: str  # "heuristic" | "reference" | "rl"
     build: Any  # env -> policy, or list of (seed, env -> policy) for RL
     shield: bool = False  # run inside the positivity shield
+
+
+@dataclass(frozen=True)
+class Learner:
+    """One RL method of the benchmark: a row (and a shielded row) from the checkpoints
+    ``<root>/<key>_s<seed>``, trained by ``python -m <script> --seed <seed> <args>`` and loaded
+    by the function ``load`` names (``"module:function"``, called as ``load(folder, env)``).
+
+    A new RL row is one entry of :data:`LEARNERS`; every table, the suite and ``--retrain``
+    follow it.
+    """
+
+    key: str
+    name: str  # "PPO": the label is "PPO (shared, 3 seeds)", "PPO + shield (shared, 3 seeds)"
+    script: str  # "train.ppo"
+    args: tuple[str, ...] = ()
+    quick: tuple[str, ...] = ()  # extra arguments of --quick (a tiny budget)
+    load: str = "posc_env.sb3:load_checkpoint"
+    sharing: str = "shared"
+
+    def label(self, seeds: int, shield: bool = False) -> str:
+        plus = " + shield" if shield else ""
+        return f"{self.name}{plus} ({self.sharing}, {seeds} seeds)"
+
+    def loader(self) -> Any:
+        import importlib
+
+        module, _, fn = self.load.partition(":")
+        return getattr(importlib.import_module(module), fn)
+
+
+#: The RL rows of the benchmark, in table order.
+LEARNERS = (
+    Learner(
+        "ppo",
+        "PPO",
+        "train.ppo",
+        quick=("--total-timesteps", "2048", "--n-steps", "64", "--batch-size", "256"),
+    ),
+    Learner(
+        "sac",
+        "SAC",
+        "train.sac",
+        quick=("--total-timesteps", "1024", "--learning-starts", "256", "--batch-size", "64"),
+    ),
+)
 
 
 def reference_entries(published: bool = True) -> tuple[list[Entry], str | None]:
@@ -210,19 +255,19 @@ def certificate_table(entries: list[Entry], env_cfg: dict[str, Any]) -> str:
 
 
 def rl_entries(ckpt_root: Path, seeds: int, env: dict[str, Any]) -> list[Entry]:
-    """The RL rows from ``ckpt_root/<algo>_s<seed>``, each checked to be trained on ``env``."""
-    from posc_env.sb3 import load_checkpoint
-
+    """The RL rows of :data:`LEARNERS` from ``ckpt_root/<key>_s<seed>``, each checked to be
+    trained on ``env``; then the same policies inside the shield."""
     out = []
-    for algo in RL_ALGOS:
+    for learner in LEARNERS:
+        load = learner.loader()
         builds = []
         for s in range(seeds):
-            folder = ckpt_root / f"{algo}_s{s}"
+            folder = ckpt_root / f"{learner.key}_s{s}"
             if not (folder / "config.json").is_file():
                 raise ValidationError(
-                    f"checkpoint {folder} not found; train it with `python -m train.{algo} "
-                    f"--seed {s} --save-dir {folder}` or run `python -m baselines.compare "
-                    "--retrain`"
+                    f"checkpoint {folder} not found; train it with `python -m {learner.script} "
+                    f"--seed {s} {' '.join(learner.args)}{' ' if learner.args else ''}"
+                    f"--save-dir {folder}` or run `python -m baselines.compare --retrain`"
                 )
             cfg = json.loads((folder / "config.json").read_text())
             if not same_env(cfg["env"], env):
@@ -230,12 +275,11 @@ def rl_entries(ckpt_root: Path, seeds: int, env: dict[str, Any]) -> list[Entry]:
                     f"checkpoint {folder} was trained on env {cfg['env']}; the benchmark "
                     f"evaluates on {env}"
                 )
-            builds.append((s, lambda env, f=folder: load_checkpoint(f, env)))
-        n = len(builds)
-        out.append(Entry(algo, f"{algo.upper()} (shared, {n} seeds)", "rl", builds))
-    for algo, e in zip(RL_ALGOS, list(out), strict=True):
-        label = f"{algo.upper()} + shield (shared, {len(e.build)} seeds)"
-        out.append(Entry(f"{algo}_shield", label, "rl", e.build, shield=True))
+            builds.append((s, lambda env, f=folder, load=load: load(f, env)))
+        out.append(Entry(learner.key, learner.label(len(builds)), "rl", builds))
+    for learner, e in zip(LEARNERS, list(out), strict=True):
+        label = learner.label(len(e.build), shield=True)
+        out.append(Entry(f"{learner.key}_shield", label, "rl", e.build, shield=True))
     return out
 
 
@@ -280,27 +324,23 @@ def all_entries(
 
 # --- training -----------------------------------------------------------------------------------
 
-QUICK_TRAIN = {
-    "ppo": ["--total-timesteps", "2048", "--n-steps", "64", "--batch-size", "256"],
-    "sac": ["--total-timesteps", "1024", "--learning-starts", "256", "--batch-size", "64"],
-}
-
 
 def train_all(
     root: Path, seeds: int, quick: bool, progress: bool, scenario: str = "paper"
 ) -> dict[str, float]:
-    """Train ``seeds`` seeds of PPO and SAC into ``root`` (one at a time) by running
-    ``python -m train.<algo>`` from the repository root; wall time per run."""
+    """Train ``seeds`` seeds of every :data:`LEARNERS` entry into ``root`` (one at a time) by
+    running its script (``python -m train.ppo`` ...) from the repository root; wall time per
+    run."""
     walls = {}
-    for algo in RL_ALGOS:
+    for learner in LEARNERS:
         for s in range(seeds):
-            folder = (root / f"{algo}_s{s}").resolve()
-            cmd = [sys.executable, "-m", f"train.{algo}", "--seed", str(s)]
+            folder = (root / f"{learner.key}_s{s}").resolve()
+            cmd = [sys.executable, "-m", learner.script, "--seed", str(s), *learner.args]
             spec = scenario if scenario == "paper" else str(Path(scenario).resolve())
             cmd += ["--save-dir", str(folder), "--scenario", spec]
             cmd += ["--progress-bar", str(progress and not quick).lower()]
             if quick:
-                cmd += [*QUICK_TRAIN[algo], "--tensorboard", "false"]
+                cmd += [*learner.quick, "--tensorboard", "false"]
             done = subprocess.run(cmd, cwd=REPO, capture_output=quick, text=True, check=False)
             if done.returncode != 0:
                 tail = (done.stderr or "").strip().splitlines()[-1:] if quick else []
@@ -309,7 +349,7 @@ def train_all(
                     + (f": {tail[0]}" if tail else "")
                 )
             cfg = json.loads((folder / "config.json").read_text())
-            walls[f"{algo}_s{s}"] = cfg["wall_time_s"]
+            walls[f"{learner.key}_s{s}"] = cfg["wall_time_s"]
     return walls
 
 
@@ -549,7 +589,8 @@ def shield_table(rows: list[dict], scores: dict[str, Any]) -> str:
         "without → with | shield active % of agent-steps | mean / max shift | infeasible steps |",
         "|---|---|---|---:|---|---:|---|---:|",
     ]
-    for algo in RL_ALGOS:
+    for learner in LEARNERS:
+        algo = learner.key
         key = f"{algo}_shield"
         if key not in scores or (algo, "none") not in by:
             continue
@@ -562,7 +603,7 @@ def shield_table(rows: list[dict], scores: dict[str, Any]) -> str:
             infeas = int(np.sum([ep["shield_infeasible"] for ep in eps]))
             change = 100.0 * (sh["ise"] - raw["ise"]) / raw["ise"] if raw["ise"] else 0.0
             out.append(
-                f"| {algo.upper()} | {D_LABEL[d]} | {raw['ise']:.4g} → {sh['ise']:.4g} | "
+                f"| {learner.name} | {D_LABEL[d]} | {raw['ise']:.4g} → {sh['ise']:.4g} | "
                 f"{change:+.1f}% | {raw['viol_pct']:.3g} → {sh['viol_pct']:.3g} | "
                 f"{active:.3g} | {shift:.3g} / {smax:.3g} | {infeas} |"
             )
@@ -606,11 +647,19 @@ def plot_learning_curves(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, len(RL_ALGOS), figsize=(11, 3.8), sharey=True)
+    logged = [
+        learner
+        for learner in LEARNERS
+        if any((ckpt_root / f"{learner.key}_s{s}" / "progress.csv").is_file() for s in range(seeds))
+    ] or list(LEARNERS[:1])
+    fig, axes = plt.subplots(
+        1, len(logged), figsize=(5.5 * len(logged), 3.8), sharey=True, squeeze=False
+    )
+    axes = axes[0]
     ref = [r for r in rows if r["policy"] == "reference_output_designed"]
-    for ax, algo in zip(axes, RL_ALGOS, strict=True):
+    for ax, learner in zip(axes, logged, strict=True):
         for s in range(seeds):
-            f = ckpt_root / f"{algo}_s{s}" / "progress.csv"
+            f = ckpt_root / f"{learner.key}_s{s}" / "progress.csv"
             if not f.is_file():
                 continue
             data = [
@@ -626,7 +675,7 @@ def plot_learning_curves(
             label = "reference, output fb, designed: −∫‖e‖²/N"
             ax.axhline(level, color="k", ls="--", lw=1, label=label)
         ax.set_yscale("symlog", linthresh=10.0)
-        ax.set_title(f"{algo.upper()}: mean per-agent episode return")
+        ax.set_title(f"{learner.name}: mean per-agent episode return")
         ax.set_xlabel("agent-steps")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
@@ -712,12 +761,14 @@ def run(args: Args) -> dict[str, Any]:
         ckpt_root = Path(tmp.name)
     try:
         if (args.quick and not args.checkpoints) or args.retrain:
-            print(f"training {args.train_seeds} seeds of PPO and SAC into {ckpt_root}")
+            names = ", ".join(learner.name for learner in LEARNERS)
+            print(f"training {args.train_seeds} seeds of {names} into {ckpt_root}")
             train_walls = train_all(
                 ckpt_root, args.train_seeds, args.quick, args.progress_bar, args.scenario
             )
         else:
-            print(f"RL checkpoints: {ckpt_root}/{{ppo,sac}}_s0 ... _s{args.train_seeds - 1}")
+            keys = ",".join(learner.key for learner in LEARNERS)
+            print(f"RL checkpoints: {ckpt_root}/{{{keys}}}_s0 ... _s{args.train_seeds - 1}")
         t_eval = time.perf_counter()
         published = nominal.scenario.published is not None
         entries, notes = all_entries(ckpt_root, args.train_seeds, env_cfg, published)
@@ -746,10 +797,11 @@ def run(args: Args) -> dict[str, Any]:
             )
             plot_trajectories(entries, args.eval_seed, out / "trajectories.png", env)
         checkpoints = {}
-        for algo in RL_ALGOS:
+        for learner in LEARNERS:
             for s in range(args.train_seeds):
-                cfg = json.loads((ckpt_root / f"{algo}_s{s}" / "config.json").read_text())
-                checkpoints[f"{algo}_s{s}"] = {
+                name = f"{learner.key}_s{s}"
+                cfg = json.loads((ckpt_root / name / "config.json").read_text())
+                checkpoints[name] = {
                     k: cfg.get(k)
                     for k in ("command", "git", "total_timesteps", "wall_time_s", "fps")
                 }

@@ -7,6 +7,7 @@ its own test.
 
 from __future__ import annotations
 
+import importlib
 import json
 
 import numpy as np
@@ -16,17 +17,18 @@ pytest.importorskip("stable_baselines3")
 
 from baselines import compare
 from posc_env.errors import ValidationError
-from train import ppo, sac
 
 
 @pytest.fixture(scope="module")
 def tiny_checkpoints(tmp_path_factory):
     root = tmp_path_factory.mktemp("checkpoints")
-    for algo, module in (("ppo", ppo), ("sac", sac)):
+    for learner in compare.LEARNERS:
+        train = importlib.import_module(learner.script)
         for s in range(3):
-            module.main(
-                ["--seed", str(s), "--save-dir", str(root / f"{algo}_s{s}"),
-                 "--progress-bar", "false", "--tensorboard", "false", *compare.QUICK_TRAIN[algo]]
+            train.main(
+                ["--seed", str(s), "--save-dir", str(root / f"{learner.key}_s{s}"),
+                 "--progress-bar", "false", "--tensorboard", "false",
+                 *learner.args, *learner.quick]
             )  # fmt: skip
     return root
 
