@@ -145,6 +145,7 @@ class Learner:
     quick: tuple[str, ...] = ()  # extra arguments of --quick (a tiny budget)
     load: str = "posc_env.sb3:load_checkpoint"
     sharing: str = "shared"
+    shield: bool = True  # also a row of the same policies inside the positivity shield
 
     def label(self, seeds: int, shield: bool = False) -> str:
         plus = " + shield" if shield else ""
@@ -278,6 +279,8 @@ def rl_entries(ckpt_root: Path, seeds: int, env: dict[str, Any]) -> list[Entry]:
             builds.append((s, lambda env, f=folder, load=load: load(f, env)))
         out.append(Entry(learner.key, learner.label(len(builds)), "rl", builds))
     for learner, e in zip(LEARNERS, list(out), strict=True):
+        if not learner.shield:
+            continue
         label = learner.label(len(e.build), shield=True)
         out.append(Entry(f"{learner.key}_shield", label, "rl", e.build, shield=True))
     return out
