@@ -8,7 +8,8 @@
                                               # (--quick: runs/suite-quick/; baselines.suite)
 
 Policies: zero input, local proportional consensus (:mod:`posc_env.policies`), the reference
-controller (:class:`posc_env.control.policy.ReferencePolicy`: output and state feedback, designed
+controller (:class:`posc_env.policies.reference.ReferencePolicy`: output and state feedback,
+designed
 and published gains), and PPO and SAC (parameter sharing, several training seeds each), and the
 same PPO and SAC policies inside the positivity shield
 (:func:`posc_env.safety.positivity_shield`), with a table of what the shield cost.
@@ -21,8 +22,9 @@ and the env seed ``eval_seed + k``, so every policy meets the same plants and in
 Episode k of every policy starts from the env's seed ``eval_seed + k``: the same initial state
 and switching schedule for every policy, run twice -- with ``d = 0`` and with
 ``d = |sin(0.01 t)|`` -- so the pair gives the empirical L2 gain
-``sqrt(∫||e_d - e_0||^2 / ∫||d||^2)`` (worst agent; see :func:`posc_env.metrics.l2_gain`).
-All runs use the benchmark env config ``"bench-v0"`` of :mod:`posc_env.configs` (dt = 0.4 s,
+``sqrt(∫||e_d - e_0||^2 / ∫||d||^2)`` (worst agent; see
+:func:`posc_env.evaluation.metrics.l2_gain`).
+All runs use the benchmark env config ``"bench-v0"`` of :mod:`posc_env.envs.configs` (dt = 0.4 s,
 250 steps), on the paper's scenario or the one ``--scenario`` names.
 
 Writes ``benchmark.md``, ``benchmark.csv``, ``benchmark.json`` (deterministic: the same
@@ -54,8 +56,10 @@ from typing import Any
 import numpy as np
 
 import posc_env
-from posc_env import cli, configs, metrics
+from posc_env import cli
+from posc_env.envs import configs
 from posc_env.errors import ValidationError
+from posc_env.evaluation import metrics
 from posc_env.policies import CONSENSUS_GAIN, ConsensusPolicy, ZeroPolicy
 
 PROG = "python -m baselines.compare"
@@ -81,7 +85,8 @@ class Args:
     eval_seed: int = 10_000
     """episode k resets the env with seed eval_seed + k (disjoint from training seeds)"""
     scenario: str = "paper"
-    """'paper' or the path of a YAML/JSON scenario file (posc_env.io.load); the checkpoints
+    """'paper' or the path of a YAML/JSON scenario file (posc_env.scenarios.io.load); the
+    checkpoints
     must have been trained on it (python -m train.ppo --scenario FILE)"""
     checkpoints: str = ""
     """folder with the <algo>_s<seed> checkpoint folders (default: the shipped checkpoints/;
@@ -143,7 +148,7 @@ class Learner:
     script: str  # "train.ppo"
     args: tuple[str, ...] = ()
     quick: tuple[str, ...] = ()  # extra arguments of --quick (a tiny budget)
-    load: str = "posc_env.sb3:load_checkpoint"
+    load: str = "posc_env.rl.sb3:load_checkpoint"
     sharing: str = "shared"
     shield: bool = True  # also a row of the same policies inside the positivity shield
 
@@ -179,7 +184,7 @@ def reference_entries(published: bool = True) -> tuple[list[Entry], str | None]:
     """The reference controller's four variants (or none, with the reason); without
     ``published`` gains (a scenario other than the paper's) the two with designed gains."""
     try:
-        from posc_env.control.policy import ReferencePolicy
+        from posc_env.policies.reference import ReferencePolicy
     except ImportError as exc:  # pragma: no cover - depends on the control extra
         return [], f"reference controller unavailable: {exc}"
     out = []
@@ -493,9 +498,8 @@ def bootstrap_ci(
     return mean, float(lo), float(hi)
 
 
-COLUMNS = [  # key, header, format, statistic: one per posc_env.metrics.EPISODE_METRICS entry
-    (m.key, m.header, m.fmt, m.statistic) for m in metrics.EPISODE_METRICS
-]
+#: key, header, format, statistic: one per posc_env.evaluation.metrics.EPISODE_METRICS entry
+COLUMNS = [(m.key, m.header, m.fmt, m.statistic) for m in metrics.EPISODE_METRICS]
 L2_COLUMNS = [
     ("l2_gain", "L2 gain", "{:.3g}", "mean"),
     ("l2_gain_max", "L2 gain (max)", "{:.3g}", "max"),

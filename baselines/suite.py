@@ -1,4 +1,4 @@
-"""The task suite ``posc-suite-v0`` (:mod:`posc_env.suite`): every policy on every task.
+"""The task suite ``posc-suite-v0`` (:mod:`posc_env.evaluation.suite`): every policy on every task.
 
     python -m baselines.compare --suite               # 10 episodes per task -> runs/suite/
     python -m baselines.compare --suite --quick       # 2 episodes per task  -> runs/suite-quick/
@@ -33,9 +33,10 @@ from typing import Any
 import numpy as np
 
 from baselines import compare
-from posc_env import configs, metrics
-from posc_env import suite as S
+from posc_env.envs import configs
 from posc_env.errors import DesignError, ValidationError
+from posc_env.evaluation import metrics
+from posc_env.evaluation import suite as S
 
 #: Where the outputs go unless ``--out`` says otherwise (``runs/`` is not tracked by git).
 DEFAULT_OUT = {False: "runs/suite", True: "runs/suite-quick"}
@@ -405,7 +406,7 @@ def markdown(
         f"# {S.SUITE}: reference-normalised scores",
         "",
         f"Every policy of the benchmark on the {len(S.tasks())} tasks of `{S.SUITE}` "
-        "(`posc_env.suite`); RL rows from the checkpoints in "
+        "(`posc_env.evaluation.suite`); RL rows from the checkpoints in "
         f"`{args.checkpoints or compare.SHIPPED}`, {args.train_seeds} training seeds each. "
         "Score of an episode: (J_zero − J) / (J_zero − J_ref), J = ∫‖e‖² dt summed over "
         "agents, J_zero zero input's and J_ref the anchor's on the same episode (same seed, "

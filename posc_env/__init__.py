@@ -17,18 +17,18 @@ from typing import Any
 from pettingzoo.utils import wrappers as _pz_wrappers
 from pettingzoo.utils.conversions import parallel_to_aec
 
-from .env import PositiveConsensusEnv
-from .errors import DesignError, ValidationError
-from .rollout import Rollout, rollout
+from posc_env.envs.parallel import PositiveConsensusEnv
+from posc_env.errors import DesignError, ValidationError
+from posc_env.evaluation.rollout import Rollout, rollout
 
 __version__ = "0.1.0"
 
 #: Names resolved on first use, so ``import posc_env`` needs neither cvxpy nor torch.
 _LAZY = {
-    "ReferencePolicy": ("posc_env.control.policy", "ReferencePolicy"),
+    "ReferencePolicy": ("posc_env.policies.reference", "ReferencePolicy"),
     "design": ("posc_env.control", "design"),
     "paper_design": ("posc_env.control", "paper_design"),
-    "vector_env": ("posc_env.vector", "vector_env"),
+    "vector_env": ("posc_env.envs.vector", "vector_env"),
     "positivity_shield": ("posc_env.safety", "positivity_shield"),
     "PolicyPredictor": ("posc_env.policies", "PolicyPredictor"),
     "DictPolicy": ("posc_env.policies", "DictPolicy"),
@@ -42,7 +42,9 @@ def __getattr__(name: str) -> Any:
     if name in _LAZY:
         module, attr = _LAZY[name]
         return getattr(importlib.import_module(module), attr)
-    if importlib.util.find_spec(f"{__name__}.{name}") is not None:  # posc_env.metrics etc.
+    if (
+        importlib.util.find_spec(f"{__name__}.{name}") is not None
+    ):  # posc_env.evaluation.metrics etc.
         return importlib.import_module(f"{__name__}.{name}")
     raise AttributeError(f"module 'posc_env' has no attribute {name!r}")
 

@@ -13,7 +13,7 @@ Measures, each as the median of several timed repeats (the spread is reported to
   the time measured is the env's, not the action sampler's. Episodes that end inside the loop
   are reset inside it (3000-step episodes for both).
 - ``vector_env``: agent-steps/s (copies x agents x steps per second) of
-  :func:`posc_env.vector.vector_env` for num_envs in {1, 64, 1024} and N in {8, 100, 1000}
+  :func:`posc_env.envs.vector.vector_env` for num_envs in {1, 64, 1024} and N in {8, 100, 1000}
   (the paper for N = 8, :func:`posc_env.scenarios.random` otherwise), with
   random actions (pre-sampled pool) and with the batched reference controller in the loop.
 - ``design``: seconds to generate a random scenario and to design its controller, N in
@@ -24,7 +24,7 @@ Measures, each as the median of several timed repeats (the spread is reported to
   resetting and stepping (10 steps) a one-copy vector_env on it, N in {250, 1000, 4000,
   10000}, and the ratio of the per-agent figures at 10,000 and 1000 (flat: about 1).
 - ``ppo``: stable-baselines3 PPO agent-steps/s (rollouts and updates) through
-  :func:`posc_env.vector.sb3_vec_env` against :class:`posc_env.sb3.SharedPolicyVecEnv` over
+  :func:`posc_env.rl.vecenv.sb3_vec_env` against :class:`posc_env.rl.sb3.SharedPolicyVecEnv` over
   ParallelEnvs, same hyperparameters (needs the ``rl`` extra; skipped without it).
 
 BLAS runs single-threaded unless ``--blas-threads`` says otherwise (the script re-executes
@@ -52,9 +52,10 @@ from typing import Any
 import numpy as np
 
 import posc_env
+from posc_env.envs.vector import vector_env
+from posc_env.policies.batched_reference import BatchedReferencePolicy
 from posc_env.scenarios import paper
 from posc_env.scenarios import random as random_scenario
-from posc_env.vector import BatchedReferencePolicy, vector_env
 
 POOL = 256
 
@@ -397,8 +398,8 @@ def bench_ppo(
         import torch
         from stable_baselines3 import PPO
 
-        from posc_env.sb3 import SharedPolicyVecEnv
-        from posc_env.vector import sb3_vec_env
+        from posc_env.rl.sb3 import SharedPolicyVecEnv
+        from posc_env.rl.vecenv import sb3_vec_env
     except ImportError:  # pragma: no cover - needs the rl extra
         _log("stable-baselines3 not installed: PPO skipped")
         return []
@@ -458,8 +459,8 @@ def _rllib_python() -> str | None:
 def bench_integrations(budget: float, repeats: int, quick: bool) -> list[dict[str, Any]]:
     """Agent-steps/s of each library path in one run, each with its ratio to the raw
     ``parallel_env`` step loop (``ratio``; random actions, pre-sampled): TorchRL's
-    ``PettingZooWrapper`` with :func:`posc_env.torchrl.group_map`, the native
-    :class:`posc_env.torchrl.PoscTorchRLEnv`, Tianshou's ``PettingZooEnv`` (AEC, SuperSuit
+    ``PettingZooWrapper`` with :func:`posc_env.rl.torchrl.group_map`, the native
+    :class:`posc_env.rl.torchrl.PoscTorchRLEnv`, Tianshou's ``PettingZooEnv`` (AEC, SuperSuit
     padding) and, where an rllib venv is found (:func:`_rllib_python`), RLlib's env runners
     sampling with an untrained policy (``python -m train.rllib --measure-sampling``)."""
     env = posc_env.parallel_env(max_cycles=3000)
@@ -478,7 +479,7 @@ def bench_integrations(budget: float, repeats: int, quick: bool) -> list[dict[st
         import torch
         from torchrl.envs.libs.pettingzoo import PettingZooWrapper
 
-        from posc_env.torchrl import PoscTorchRLEnv, group_map
+        from posc_env.rl.torchrl import PoscTorchRLEnv, group_map
     except ImportError:  # pragma: no cover - needs the marl extra
         _log("torchrl not installed: TorchRL rows skipped")
     else:

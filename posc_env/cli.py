@@ -19,7 +19,7 @@ import textwrap
 from collections.abc import Callable
 from typing import Any
 
-from .errors import DesignError, ValidationError
+from posc_env.errors import DesignError, ValidationError
 
 
 def field_docs(cls: type) -> dict[str, str]:

@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .errors import InputTypeError, ValidationError
+from posc_env.errors import InputTypeError, ValidationError
 
 Array = NDArray[np.float64]
 

@@ -10,11 +10,11 @@ from paper_designs import make_design
 from scipy.linalg import expm
 
 import posc_env
-from posc_env import metrics
-from posc_env.closed_loop import ClosedLoop, simulate
-from posc_env.control.policy import ReferencePolicy
 from posc_env.errors import ValidationError
-from posc_env.rollout import rollout
+from posc_env.evaluation import metrics
+from posc_env.evaluation.closed_loop import ClosedLoop, simulate
+from posc_env.evaluation.rollout import rollout
+from posc_env.policies.reference import ReferencePolicy
 from posc_env.scenarios import paper
 
 

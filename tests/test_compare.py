@@ -169,7 +169,8 @@ def test_median_column_is_the_median_episode():
 
 
 def test_same_env_compares_scenario_files_by_content(tmp_path):
-    from posc_env import io, scenarios
+    from posc_env import scenarios
+    from posc_env.scenarios import io
 
     bench = compare.env_config()
     assert compare.same_env(dict(bench), bench)

@@ -1,11 +1,14 @@
-"""posc_env.configs: the benchmark's env config by a versioned name, scenario files in configs."""
+"""posc_env.envs.configs: the benchmark's env config by a versioned name, scenario files in
+configs."""
 
 from __future__ import annotations
 
 import pytest
 
-from posc_env import configs, io, scenarios
+from posc_env import scenarios
+from posc_env.envs import configs
 from posc_env.errors import ValidationError
+from posc_env.scenarios import io
 
 
 def test_bench_v0_is_the_benchmark_env():

@@ -22,8 +22,8 @@ from posc_env.control.verification import (
     zero_frequency_gain,
 )
 from posc_env.errors import DesignError
+from posc_env.model.systems import Agent
 from posc_env.scenarios import paper
-from posc_env.systems import Agent
 
 
 def _theorem2_holds(agent, Q, P, delta, gamma):

@@ -9,8 +9,8 @@ from posc_env.control import check_assumptions, solve_regulator
 from posc_env.control.assumptions import check_graphs, check_pattern
 from posc_env.control.regulator import regulator_residual
 from posc_env.errors import DesignError
+from posc_env.model.systems import Agent, Pattern
 from posc_env.scenarios import PAPER_PUBLISHED, paper, published_for
-from posc_env.systems import Agent, Pattern
 
 SCALAR_PATTERN = Pattern([[0.0]], [[1.0]])
 

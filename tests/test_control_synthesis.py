@@ -17,8 +17,8 @@ from posc_env.control import (
     zero_frequency_gain,
 )
 from posc_env.errors import DesignError
+from posc_env.model.systems import Agent, Pattern
 from posc_env.scenarios import paper
-from posc_env.systems import Agent, Pattern
 
 GAMMA = 4.0
 REPS = ("agent_1", "agent_3", "agent_5")  # one agent of each type
@@ -255,7 +255,7 @@ def test_max_sampling_period_bounds_the_positive_sampled_loop():
 
     import posc_env
     from posc_env.control import max_sampling_period
-    from posc_env.discretisation import zoh
+    from posc_env.model.discretisation import zoh
 
     sc = paper()
     d = design(sc, feedback="output")

@@ -10,14 +10,14 @@ from scipy.integrate import solve_ivp
 
 import posc_env
 from posc_env import scenarios
-from posc_env.discretisation import (
+from posc_env.model.discretisation import (
     consensus_exponential,
     disturbance_kernels,
     quadrature_kernels,
     zoh,
 )
-from posc_env.disturbance import AbsSin
-from posc_env.engine import Engine
+from posc_env.model.disturbance import AbsSin
+from posc_env.sim.engine import Engine
 
 
 def _ode_reference(agent, u, dist, t_grid):

@@ -7,8 +7,8 @@ import pytest
 
 import posc_env
 from posc_env import scenarios
-from posc_env.disturbance import Noise, Pulse, make_disturbance
 from posc_env.errors import ValidationError
+from posc_env.model.disturbance import Noise, Pulse, make_disturbance
 
 
 def test_periodic_pulse_values_and_breakpoints():
@@ -96,7 +96,7 @@ def test_bad_specs(spec, match):
 
 def test_a_new_disturbance_is_one_class():
     """A subclass with ``kind`` and keyword fields is built from its spec, fields checked."""
-    from posc_env.disturbance import PRESETS, Disturbance, make_disturbance
+    from posc_env.model.disturbance import PRESETS, Disturbance, make_disturbance
 
     class Constant(Disturbance):
         """``d = level`` on every component."""

@@ -8,9 +8,9 @@ import pytest
 
 import posc_env
 from posc_env import scenarios
+from posc_env.envs.vector import vector_env
 from posc_env.errors import InputTypeError, NonFiniteError, ValidationError
-from posc_env.systems import Agent
-from posc_env.vector import vector_env
+from posc_env.model.systems import Agent
 
 
 def _unstable_scenario():
@@ -171,7 +171,7 @@ def test_agent_names_by_type_keep_the_paper_numbering():
 
 
 def test_scenarios_by_registered_name_and_file(tmp_path):
-    from posc_env.io import save
+    from posc_env.scenarios.io import save
 
     env = posc_env.parallel_env(scenario="random-32", max_cycles=5)
     assert env.scenario.n_agents == 32

@@ -9,8 +9,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import posc_env
+from posc_env.envs.vector import vector_env
 from posc_env.errors import NonFiniteError, ValidationError
-from posc_env.vector import vector_env
 
 JUNK = st.one_of(
     st.none(),

@@ -20,11 +20,12 @@ import numpy as np
 import pytest
 
 import posc_env
-from posc_env import io, scenarios
-from posc_env.discretisation import disturbance_kernels, quadrature_kernels, zoh
-from posc_env.disturbance import make_disturbance
+from posc_env import scenarios
 from posc_env.errors import DiscretisationError, InputTypeError, ValidationError
-from posc_env.systems import Agent, Pattern
+from posc_env.model.discretisation import disturbance_kernels, quadrature_kernels, zoh
+from posc_env.model.disturbance import make_disturbance
+from posc_env.model.systems import Agent, Pattern
+from posc_env.scenarios import io
 from posc_env.validation import as_matrix, check_integer, check_real_scalar
 
 BASE = scenarios.to_dict(scenarios.paper())
@@ -317,7 +318,7 @@ def test_agent_and_pattern_refuse_wrong_types_by_type():
 
 # --- checkpoints --------------------------------------------------------------------------------
 
-sb3 = pytest.importorskip("posc_env.sb3")
+sb3 = pytest.importorskip("posc_env.rl.sb3")
 
 
 @pytest.fixture

@@ -7,9 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from posc_env import io
 from posc_env.errors import ValidationError
-from posc_env.scenarios import paper, to_dict
+from posc_env.scenarios import io, paper, to_dict
 from posc_env.scenarios import random as random_scenario
 
 

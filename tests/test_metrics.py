@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 import posc_env
-from posc_env import metrics
 from posc_env.errors import ValidationError
+from posc_env.evaluation import metrics
 
 
 def _zero(obs):
@@ -124,7 +124,7 @@ def test_l2_gain_rejects_mismatched_rollouts():
 
 def test_a_new_metric_is_one_table_entry(monkeypatch):
     """One entry in EPISODE_METRICS reaches summary() and the benchmark's columns."""
-    from posc_env import metrics
+    from posc_env.evaluation import metrics
 
     env = posc_env.parallel_env(max_cycles=20)
     r = posc_env.rollout(env, lambda obs: {a: np.zeros(1) for a in obs}, seed=0)

@@ -8,8 +8,8 @@ import pytest
 
 from posc_env import scenarios
 from posc_env.errors import ValidationError
-from posc_env.systems import Agent, Pattern
-from posc_env.topology import ExplicitSwitching, Graph, PeriodicSwitching, RandomSwitching
+from posc_env.model.systems import Agent, Pattern
+from posc_env.model.topology import ExplicitSwitching, Graph, PeriodicSwitching, RandomSwitching
 
 A = [[-2, 1], [0, -1]]
 B = [[0], [1]]
@@ -97,8 +97,8 @@ def test_graph_checks():
 
 
 def test_graph_is_edges_first_dense_on_demand():
+    from posc_env.model.topology import laplacian_lambda2
     from posc_env.scenarios import random as random_scenario
-    from posc_env.topology import laplacian_lambda2
 
     g = Graph(5, [(0, 1), (1, 2), (2, 3), (3, 4), (4, 0), (0, 2)])
     assert repr(g) == "Graph(n_agents=5, edges=6)"

@@ -10,9 +10,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from posc_env.closed_loop import ClosedLoop
 from posc_env.control import design
-from posc_env.paper import FIGURES, main, reproduce
+from posc_env.evaluation.closed_loop import ClosedLoop
+from posc_env.evaluation.reproduction import FIGURES, main, reproduce
 from posc_env.scenarios import paper
 
 GAMMA = 4.0

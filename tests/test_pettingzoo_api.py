@@ -91,6 +91,6 @@ def test_env_docstring_example_runs():
     import doctest
     import importlib
 
-    env_module = importlib.import_module("posc_env.env")  # posc_env.env is also the AEC factory
+    env_module = importlib.import_module("posc_env.envs.parallel")
     result = doctest.testmod(env_module, optionflags=doctest.NORMALIZE_WHITESPACE)
     assert result.attempted >= 5 and result.failed == 0

@@ -79,7 +79,7 @@ def test_periodic_schedule_matches_the_list_it_replaces():
     searched by bisection (what it replaced), including at the switching instants."""
     import bisect
 
-    from posc_env.topology import TIME_TOL
+    from posc_env.model.topology import TIME_TOL
 
     for period in (10.0, 0.1, 0.3, 1 / 3):
         sched = scenarios.paper().replace(
@@ -121,7 +121,7 @@ def test_policies_round_trip(how):
 
 def _checkpoint_policy():
     pytest.importorskip("stable_baselines3")
-    from posc_env.sb3 import load_checkpoint
+    from posc_env.rl.sb3 import load_checkpoint
 
     return load_checkpoint("checkpoints/ppo_s0")
 
@@ -135,11 +135,11 @@ def test_sb3_policies_and_normalizer_round_trip(how):
     assert_same(pol.predict(obs, deterministic=True)[0], back.predict(obs, deterministic=True)[0])
     norm = ROUND_TRIPS[how](pol.normalizer)
     np.testing.assert_array_equal(norm.mean, pol.normalizer.mean)
-    from posc_env.sb3 import AgentView, IndependentPolicy, SingleAgentPolicy
+    from posc_env.rl.sb3 import AgentView, IndependentPolicy, SingleAgentPolicy
 
     single = SingleAgentPolicy(pol.model, 20.0, pol.normalizer)
     ROUND_TRIPS[how](IndependentPolicy({"agent_1": single}))
-    from posc_env.sb3 import SharedPolicyVecEnv
+    from posc_env.rl.sb3 import SharedPolicyVecEnv
 
     vec = SharedPolicyVecEnv([posc_env.parallel_env(dt=0.4, max_cycles=5)])
     vec.seed(1)
@@ -254,7 +254,7 @@ def test_subproc_vec_env_over_prebuilt_envs():
     pytest.importorskip("stable_baselines3")
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
-    from posc_env.sb3 import AgentView
+    from posc_env.rl.sb3 import AgentView
 
     def views():
         return [

@@ -13,12 +13,12 @@ from paper_designs import make_design
 from scipy.integrate import solve_ivp
 
 import posc_env
-from posc_env.closed_loop import ClosedLoop
 from posc_env.control import design
-from posc_env.control.policy import ReferencePolicy, observer_matrices
 from posc_env.errors import ValidationError
-from posc_env.metrics import disagreement, positivity
-from posc_env.rollout import rollout
+from posc_env.evaluation.closed_loop import ClosedLoop
+from posc_env.evaluation.metrics import disagreement, positivity
+from posc_env.evaluation.rollout import rollout
+from posc_env.policies.reference import ReferencePolicy, observer_matrices
 from posc_env.scenarios import paper
 from posc_env.scenarios import random as random_scenario
 

@@ -1,4 +1,4 @@
-"""What a rendered frame shows, and saving an episode as a GIF (posc_env.render)."""
+"""What a rendered frame shows, and saving an episode as a GIF (posc_env.envs.render)."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ import pytest
 pytest.importorskip("matplotlib")
 
 import posc_env
+from posc_env.envs.render import Renderer, record_episode, save_video
 from posc_env.errors import ValidationError
-from posc_env.render import Renderer, record_episode, save_video
 
 
 def _history(steps: int = 0, push: float = 0.0):

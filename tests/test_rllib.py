@@ -22,7 +22,7 @@ import pytest
 
 REPO = Path(__file__).resolve().parent.parent
 VENV = REPO / "runs" / "venv-rllib"
-PROBE = "import ray, ray.rllib, stable_baselines3, posc_env.rllib"
+PROBE = "import ray, ray.rllib, stable_baselines3, posc_env.rl.rllib"
 
 
 def _run(cmd: list[str], timeout: float, **kw) -> subprocess.CompletedProcess:

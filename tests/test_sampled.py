@@ -7,7 +7,6 @@ import pytest
 
 import posc_env
 from posc_env.control import design, paper_design
-from posc_env.control.policy import ReferencePolicy, check_sampling_period
 from posc_env.control.sampled import (
     H_MIN,
     sampled_certificate,
@@ -18,6 +17,7 @@ from posc_env.control.sampled import (
     whole_loop,
 )
 from posc_env.errors import DesignError, ValidationError
+from posc_env.policies.reference import ReferencePolicy, check_sampling_period
 from posc_env.scenarios import paper
 
 H = 0.4  # the benchmark's period
@@ -257,7 +257,7 @@ def test_sampled_empirical_l2_gain_below_the_certified(sc, sampled):
 def test_policies_refuse_sampled_gains_at_another_dt(sc, sampled):
     with pytest.raises(ValidationError, match=r"sampled gains for dt = 0.4; the env's dt = 0.1"):
         ReferencePolicy(posc_env.parallel_env(dt=0.1), gains=sampled)
-    from posc_env.vector.policy import BatchedReferencePolicy
+    from posc_env.policies.batched_reference import BatchedReferencePolicy
 
     with pytest.raises(ValidationError, match=r"sampled gains for dt = 0.4"):
         BatchedReferencePolicy(posc_env.vector_env(2, dt=0.2), gains=sampled)

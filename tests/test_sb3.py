@@ -14,7 +14,7 @@ from stable_baselines3.common.vec_env import VecNormalize
 import posc_env
 from posc_env.errors import ValidationError
 from posc_env.policies import ConsensusPolicy, ZeroPolicy
-from posc_env.sb3 import (
+from posc_env.rl.sb3 import (
     AgentView,
     IndependentPolicy,
     ObsNormalizer,
@@ -253,8 +253,8 @@ def test_shared_policy_actions_are_sb3_predicts_bitwise(folder):
     """SharedPolicy skips SB3's per-call bookkeeping; its actions stay model.predict's."""
     import pathlib
 
-    from posc_env import configs
-    from posc_env.sb3 import _model_actions, load_checkpoint
+    from posc_env.envs import configs
+    from posc_env.rl.sb3 import _model_actions, load_checkpoint
 
     root = pathlib.Path(__file__).resolve().parents[1] / "checkpoints" / folder
     policy = load_checkpoint(root, configs.make("bench-v0"))

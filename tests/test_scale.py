@@ -1,6 +1,7 @@
 """The lambda_2 certificate behind Lemma 1 at scale: proven lower bounds against dense solves.
 
-``certify_lambda2`` (posc_env.connectivity) proves ``lambda_2 >= lower`` from the inertia of one
+``certify_lambda2`` (posc_env.model.connectivity) proves ``lambda_2 >= lower`` from the inertia of
+one
 sparse factorisation. These tests check, on mid-size graphs (300-1000 nodes) where a dense
 ``eigvalsh`` is cheap, that the bound never exceeds the true ``lambda_2`` and is tight, on
 graphs that stress the factorisation (a path, a cycle with a double ``lambda_2``, a star with
@@ -17,13 +18,13 @@ import numpy as np
 import pytest
 import scipy.sparse
 
-from posc_env import connectivity
-from posc_env.connectivity import certify_lambda2, inertia_error, laplacian_lambda2
 from posc_env.control import check_assumptions, lambda2_lower_bound, lemma1_bound
 from posc_env.control.assumptions import check_graphs
 from posc_env.errors import DesignError, ValidationError
+from posc_env.model import connectivity
+from posc_env.model.connectivity import certify_lambda2, inertia_error, laplacian_lambda2
+from posc_env.model.topology import Graph
 from posc_env.scenarios import random as random_scenario
-from posc_env.topology import Graph
 
 N = 600
 KINDS = ("barbell", "cycle", "dense", "path", "random-1000", "random-400-many-edges", "star")

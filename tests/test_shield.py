@@ -9,11 +9,11 @@ from scipy.optimize import minimize
 
 import posc_env
 from posc_env import scenarios
-from posc_env.disturbance import Step, make_disturbance
-from posc_env.engine import Engine
 from posc_env.errors import ValidationError
+from posc_env.model.disturbance import Step, make_disturbance
 from posc_env.safety import positivity_shield
 from posc_env.safety.shield import PositivityShield, _project_qp
+from posc_env.sim.engine import Engine
 
 
 def _dense(M):
@@ -225,8 +225,9 @@ def test_sb3_adapters_train_behind_the_shield():
     # state below zero, the shield is seen acting, and the two adapters agree step for step.
     from stable_baselines3 import PPO
 
-    from posc_env.sb3 import SharedPolicyVecEnv
-    from posc_env.vector import sb3_vec_env, vector_env
+    from posc_env.envs.vector import vector_env
+    from posc_env.rl.sb3 import SharedPolicyVecEnv
+    from posc_env.rl.vecenv import sb3_vec_env
 
     envs = [positivity_shield(posc_env.parallel_env(infos="full", max_cycles=30)) for _ in range(2)]
     shared = SharedPolicyVecEnv(envs)

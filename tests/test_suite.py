@@ -6,9 +6,9 @@ import pathlib
 import numpy as np
 import pytest
 
-from posc_env import configs
-from posc_env import suite as S
+from posc_env.envs import configs
 from posc_env.errors import ValidationError
+from posc_env.evaluation import suite as S
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -59,9 +59,9 @@ def test_frozen_worst_case_is_at_least_as_bad_as_the_searched_families():
     """The frozen pulse beats a (small) search over steps and |sin(w t)| for the anchor."""
     import posc_env
     from posc_env.control import design
-    from posc_env.control.policy import ReferencePolicy
-    from posc_env.metrics import l2_gain
-    from posc_env.worst_case import worst_case_gain
+    from posc_env.evaluation.metrics import l2_gain
+    from posc_env.evaluation.worst_case import worst_case_gain
+    from posc_env.policies.reference import ReferencePolicy
 
     kw = configs.resolve(configs.get("bench-v0"))
     env0 = posc_env.parallel_env(disturbance="none", **kw)

@@ -1,5 +1,5 @@
-"""TorchRL: its PettingZoo wrapper with :func:`posc_env.torchrl.group_map`, and the native
-batched env :class:`posc_env.torchrl.PoscTorchRLEnv` against the ParallelEnv."""
+"""TorchRL: its PettingZoo wrapper with :func:`posc_env.rl.torchrl.group_map`, and the native
+batched env :class:`posc_env.rl.torchrl.PoscTorchRLEnv` against the ParallelEnv."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from torchrl.envs.libs.pettingzoo import PettingZooWrapper
 from torchrl.envs.utils import check_env_specs
 
 from posc_env.errors import ValidationError
-from posc_env.torchrl import PoscTorchRLEnv, group_map
+from posc_env.rl.torchrl import PoscTorchRLEnv, group_map
 
 PAPER_GROUPS = {
     "type1": ["agent_1", "agent_2", "agent_7"],

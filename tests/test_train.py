@@ -10,9 +10,11 @@ import pytest
 pytest.importorskip("stable_baselines3")
 
 import posc_env
-from posc_env import cli, configs, metrics
+from posc_env import cli
+from posc_env.envs import configs
 from posc_env.errors import ValidationError
-from posc_env.sb3 import IndependentPolicy, SharedPolicy, load_checkpoint
+from posc_env.evaluation import metrics
+from posc_env.rl.sb3 import IndependentPolicy, SharedPolicy, load_checkpoint
 from train import common, ppo, sac
 
 TINY = {
@@ -93,7 +95,8 @@ def test_args_parsing_and_errors(tmp_path):
 
 @pytest.mark.parametrize("algo", ["ppo", "sac"])
 def test_vector_env_adapter(algo, tmp_path):
-    """--vector-env true trains through posc_env.vector.sb3_vec_env; the checkpoint works alike."""
+    """--vector-env true trains through posc_env.rl.vecenv.sb3_vec_env; the checkpoint works
+    alike."""
     cfg, folder = train(algo, tmp_path, "--vector-env", "true", "--n-envs", "4")
     assert cfg["args"]["vector_env"] == "true" and cfg["vector_env_used"] is True
     env = posc_env.parallel_env(**cfg["env"])
@@ -104,8 +107,8 @@ def test_vector_env_adapter(algo, tmp_path):
 def test_vector_env_auto_picks_the_batched_adapter_from_8_copies():
     from stable_baselines3.common.vec_env import VecNormalize
 
-    from posc_env.sb3 import SharedPolicyVecEnv
-    from posc_env.vector.sb3 import VectorSharedVecEnv
+    from posc_env.rl.sb3 import SharedPolicyVecEnv
+    from posc_env.rl.vecenv import VectorSharedVecEnv
 
     def adapter(**kw):
         args = common.parse_args(ppo.Args, [f"--{k.replace('_', '-')}={v}" for k, v in kw.items()])
@@ -163,7 +166,8 @@ def test_budget_below_one_rollout_says_what_it_trains(tmp_path, capsys):
 
 def test_scenario_file(tmp_path):
     """--scenario my.yaml trains on a scenario file; the checkpoint records the path."""
-    from posc_env import io, scenarios
+    from posc_env import scenarios
+    from posc_env.scenarios import io
 
     path = io.save(scenarios.random(3, seed=1), tmp_path / "my.yaml")
     cfg, folder = train("ppo", tmp_path, "--scenario", str(path))

@@ -7,10 +7,10 @@ import pytest
 from trees import assert_same, snapshot
 
 import posc_env
+from posc_env.envs.vector import vector_env
 from posc_env.errors import ValidationError
 from posc_env.scenarios import paper
 from posc_env.scenarios import random as random_scenario
-from posc_env.vector import vector_env
 
 RANDOM_SWITCHING = {"kind": "random", "min_dwell": 3.3, "max_dwell": 7.1}
 
@@ -306,8 +306,8 @@ def test_feature_rows():
     ],
 )
 def test_batched_policy_matches_reference_policy(feedback, gains, kwargs):
-    from posc_env.control.policy import ReferencePolicy
-    from posc_env.vector import BatchedReferencePolicy
+    from posc_env.policies.batched_reference import BatchedReferencePolicy
+    from posc_env.policies.reference import ReferencePolicy
 
     E, seeds = 3, [1, 2, 3]
     kwargs = dict(max_cycles=30, **kwargs)
@@ -335,7 +335,7 @@ def test_batched_policy_matches_reference_policy(feedback, gains, kwargs):
 
 
 def test_batched_policy_errors():
-    from posc_env.vector import BatchedReferencePolicy
+    from posc_env.policies.batched_reference import BatchedReferencePolicy
 
     with pytest.raises(ValidationError, match=r"needs a vector_env; found PositiveConsensusEnv"):
         BatchedReferencePolicy(posc_env.parallel_env(infos="full"), gains="paper")
@@ -353,8 +353,8 @@ def test_batched_policy_errors():
 
 def test_sb3_adapter_matches_shared_policy_vecenv():
     pytest.importorskip("stable_baselines3")
-    from posc_env.sb3 import SharedPolicyVecEnv
-    from posc_env.vector import sb3_vec_env
+    from posc_env.rl.sb3 import SharedPolicyVecEnv
+    from posc_env.rl.vecenv import sb3_vec_env
 
     sc = random_scenario(5, seed=2)
     for kwargs in (dict(max_cycles=7), dict(scenario=sc, max_cycles=6, positivity="terminate")):
@@ -394,7 +394,7 @@ def test_sb3_adapter_trains_ppo_and_concatenates_groups():
     pytest.importorskip("stable_baselines3")
     from stable_baselines3 import PPO
 
-    from posc_env.vector import sb3_vec_env
+    from posc_env.rl.vecenv import sb3_vec_env
 
     venv = sb3_vec_env(
         [

@@ -7,7 +7,7 @@ import pytest
 
 import posc_env
 from posc_env.errors import ValidationError
-from posc_env.worst_case import FAMILIES, worst_case_gain
+from posc_env.evaluation.worst_case import FAMILIES, worst_case_gain
 
 pytest.importorskip("cvxpy")
 

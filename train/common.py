@@ -1,7 +1,8 @@
 """What train.ppo and train.sac share: the env factory, seeding, saving, provenance.
 
-Both train on the benchmark config ``posc_env.configs.get("bench-v0")`` by default (see
-:mod:`posc_env.configs`), on the paper's scenario or any scenario file (``--scenario my.yaml``).
+Both train on the benchmark config ``posc_env.envs.configs.get("bench-v0")`` by default (see
+:mod:`posc_env.envs.configs`), on the paper's scenario or any scenario file (``--scenario
+my.yaml``).
 A run saves to ``runs/<run name>/`` unless ``--save-dir`` names a folder; the benchmark
 (``python -m baselines.compare``) loads ``checkpoints/<algo>_s<seed>``, which only
 ``--save-dir checkpoints/<algo>_s<seed>`` replaces.
@@ -21,11 +22,11 @@ from typing import Any
 import numpy as np
 
 import posc_env
-from posc_env import configs
 from posc_env.cli import field_docs, parse_args  # noqa: F401 (the scripts' command line)
+from posc_env.envs import configs
 from posc_env.errors import ValidationError
 
-#: The benchmark env the scripts train on by default (``posc_env.configs`` ``"bench-v0"``).
+#: The benchmark env the scripts train on by default (``posc_env.envs.configs`` ``"bench-v0"``).
 BENCH_ENV: dict[str, Any] = configs.get("bench-v0")
 
 #: Input magnitude that the policy's action 1.0 stands for. The reference controller's largest
@@ -93,13 +94,13 @@ def make_vec_env(args: Any, kwargs: dict[str, Any] | None = None) -> Any:
     """
     from stable_baselines3.common.vec_env import VecNormalize
 
-    from posc_env.sb3 import SharedPolicyVecEnv
+    from posc_env.rl.sb3 import SharedPolicyVecEnv
 
     kwargs = resolved_env(args) if kwargs is None else kwargs
     dists = disturbances(args.disturbance, args.n_envs)
     scale = {"action_scale": args.action_scale, "reward_scale": args.reward_scale}
     if use_vector_env(args):
-        from posc_env.vector import sb3_vec_env
+        from posc_env.rl.vecenv import sb3_vec_env
 
         counts = {d: dists.count(d) for d in dict.fromkeys(dists)}
         venv = sb3_vec_env(
@@ -173,12 +174,12 @@ def save_run(
     """Write model.zip, normalizer.json (if any) and config.json into ``save_dir``.
 
     config.json records the SHA-256 of every part (``files``) and the padded layout trained on
-    (``layout``), which :func:`posc_env.sb3.load_checkpoint` checks; the normalizer is JSON, not
+    (``layout``), which :func:`posc_env.rl.sb3.load_checkpoint` checks; the normalizer is JSON, not
     a pickle (see ``load_checkpoint``'s trust boundary).
     """
     from stable_baselines3.common.vec_env import VecNormalize
 
-    from posc_env.sb3 import ObsNormalizer, layout_record, save_checkpoint_part
+    from posc_env.rl.sb3 import ObsNormalizer, layout_record, save_checkpoint_part
 
     norm = ObsNormalizer.from_vecnormalize(venv) if isinstance(venv, VecNormalize) else None
     files = save_checkpoint_part(save_dir, model, norm)
@@ -247,6 +248,27 @@ def planned_timesteps(requested: int, chunk: int) -> int:
     return max(1, math.ceil(requested / chunk)) * chunk
 
 
+#: ``--lr-schedule`` choices: a constant rate, or one falling linearly to 0 over the run.
+LR_SCHEDULES = ("constant", "linear")
+
+
+def learning_rate(args: Any) -> Any:
+    """SB3's ``learning_rate`` for ``args``: the float, or ``progress_remaining * rate``."""
+    from posc_env.validation import check_choice
+
+    rate = float(args.learning_rate)
+    if check_choice(args.lr_schedule, "lr_schedule", LR_SCHEDULES) == "constant":
+        return rate
+    return lambda progress_remaining: progress_remaining * rate
+
+
+def plain_learning_rate(model: Any, args: Any) -> None:
+    """Put the plain float back as ``model.learning_rate`` before saving, so model.zip holds no
+    pickled schedule (``load_checkpoint`` refuses unknown pickled entries; the schedule itself
+    is recorded in config.json's args)."""
+    model.learning_rate = float(args.learning_rate)
+
+
 MODES = ("shared", "independent")
 
 
@@ -266,7 +288,7 @@ def train_independent(
     kwargs: dict[str, Any],
     rounds: int = 4,
 ) -> dict[str, Any]:
-    """Independent learners: one model per agent on its :class:`~posc_env.sb3.AgentView`.
+    """Independent learners: one model per agent on its :class:`~posc_env.rl.sb3.AgentView`.
 
     ``rounds`` times over the agents, agent i learns for
     ``total_timesteps / (rounds * N)`` steps while every other agent acts with its own learner
@@ -277,7 +299,7 @@ def train_independent(
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
     from tqdm.auto import tqdm
 
-    from posc_env.sb3 import AgentView, ObsNormalizer, SingleAgentPolicy
+    from posc_env.rl.sb3 import AgentView, ObsNormalizer, SingleAgentPolicy
 
     agents = posc_env.parallel_env(**kwargs).possible_agents
     dists = disturbances(args.disturbance, args.n_envs)
@@ -316,11 +338,12 @@ def train_independent(
                 models[a].learn(chunk, reset_num_timesteps=False, progress_bar=False)
                 bar.update(chunk)
     wall = time.perf_counter() - t0
-    from posc_env.sb3 import layout_record, save_checkpoint_part
+    from posc_env.rl.sb3 import layout_record, save_checkpoint_part
 
     total = 0
     files: dict[str, Any] = {}
     for a in agents:
+        plain_learning_rate(models[a], args)
         norm = ObsNormalizer.from_vecnormalize(venvs[a]) if args.normalize else None
         files.update(save_checkpoint_part(save_dir / a, models[a], norm, prefix=f"{a}/"))
         total += int(models[a].num_timesteps)

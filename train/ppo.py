@@ -5,7 +5,7 @@
     python -m train.ppo --scenario my.yaml              # your own scenario file
     python -m train.ppo --mode independent              # one learner per agent (train.common)
 
-Every agent of every env copy is one slot of :class:`posc_env.sb3.SharedPolicyVecEnv`; one
+Every agent of every env copy is one slot of :class:`posc_env.rl.sb3.SharedPolicyVecEnv`; one
 network (with a one-hot agent id in its input) acts for all of them. Writes TensorBoard logs to
 ``runs/<run_name>``, and ``model.zip``, ``normalizer.json``, ``progress.csv`` and
 ``config.json`` (all arguments, the env, the git commit, wall time) to ``--save-dir`` (default:
@@ -32,7 +32,7 @@ class Args:
     seed: int = 0
     """seed of torch, numpy, python and the envs (copy c gets seed + c)"""
     scenario: str = "paper"
-    """'paper' or the path of a YAML/JSON scenario file (posc_env.io.load)"""
+    """'paper' or the path of a YAML/JSON scenario file (posc_env.scenarios.io.load)"""
     dt: float = common.BENCH_ENV["dt"]
     """sampling period of the env in seconds (0.4 s: the RL-friendly benchmark config)"""
     max_cycles: int = common.BENCH_ENV["max_cycles"]
@@ -65,6 +65,9 @@ class Args:
     """multiply the env's rewards by this before the learner sees them"""
     learning_rate: float = 3e-4
     """Adam learning rate"""
+    lr_schedule: str = "constant"
+    """'constant' or 'linear' (from learning_rate down to 0 over the run, rl-baselines3-zoo's
+    linear_schedule)"""
     n_steps: int = 128
     """steps per slot per rollout (rollout = n_steps * 8 * n_envs agent-steps)"""
     batch_size: int = 256
@@ -110,7 +113,7 @@ def make_model(args: Args, venv, logger=None):
     model = PPO(
         "MlpPolicy",
         venv,
-        learning_rate=args.learning_rate,
+        learning_rate=common.learning_rate(args),
         n_steps=args.n_steps,
         batch_size=args.batch_size,
         n_epochs=args.n_epochs,
@@ -139,6 +142,7 @@ def main(argv: list[str] | None = None) -> dict:
 
     def learn(model, venv):
         model.learn(total_timesteps=args.total_timesteps, progress_bar=args.progress_bar)
+        common.plain_learning_rate(model, args)
 
     return common.train(args, "ppo", make_model, learn, args.n_steps, argv)
 

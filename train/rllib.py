@@ -11,7 +11,7 @@ gymnasium): ``python -m venv venv-rllib && venv-rllib/bin/pip install -e ".[rlli
 Each env runner is a Ray actor (a separate process, on any node of the cluster) stepping
 RLlib's ``ParallelPettingZooEnv`` over ``posc_env.parallel_env``; the learner runs in this
 process. ``--policies per-type`` trains one policy per agent type, ``shared`` one policy for
-all agents on the aligned observation layout (:mod:`posc_env.rllib`). The env's action box is
+all agents on the aligned observation layout (:mod:`posc_env.rl.rllib`). The env's action box is
 ``[-action_scale, action_scale]``, so RLlib's rescaling of its [-1, 1] policy outputs stays in
 the inputs the reference controller uses instead of kicks of +-1000.
 
@@ -120,7 +120,7 @@ def make_config(args: Args, num_env_runners: int | None = None) -> Any:
     from ray.tune.registry import register_env
 
     import posc_env
-    from posc_env.rllib import env_creator, policy_map
+    from posc_env.rl.rllib import env_creator, policy_map
 
     register_env("posc_v0", env_creator)
     mapping = policy_map(posc_env.parallel_env(scenario=args.scenario), args.policies)
@@ -323,7 +323,7 @@ def measure_sampling(args: Args) -> list[dict[str, Any]]:
 def main(argv: list[str] | None = None) -> Any:
     argv = sys.argv[1:] if argv is None else argv
     args = common.parse_args(Args, argv, description=__doc__.split("\n")[0])
-    from posc_env.rllib import POLICIES
+    from posc_env.rl.rllib import POLICIES
     from posc_env.validation import check_choice
 
     check_choice(args.policies, "policies", POLICIES)

@@ -5,7 +5,7 @@
     python -m train.sac --scenario my.yaml              # your own scenario file
     python -m train.sac --mode independent              # one learner per agent (train.common)
 
-Every agent of every env copy is one slot of :class:`posc_env.sb3.SharedPolicyVecEnv`; one
+Every agent of every env copy is one slot of :class:`posc_env.rl.sb3.SharedPolicyVecEnv`; one
 actor and one pair of critics (with a one-hot agent id in their input) serve all agents, and
 every agent's transition goes into the one replay buffer. Time-limit ends are stored as
 truncations (``handle_timeout_termination``), so the critic bootstraps through them. Writes
@@ -34,7 +34,7 @@ class Args:
     seed: int = 0
     """seed of torch, numpy, python and the envs (copy c gets seed + c)"""
     scenario: str = "paper"
-    """'paper' or the path of a YAML/JSON scenario file (posc_env.io.load)"""
+    """'paper' or the path of a YAML/JSON scenario file (posc_env.scenarios.io.load)"""
     dt: float = common.BENCH_ENV["dt"]
     """sampling period of the env in seconds (0.4 s: the RL-friendly benchmark config)"""
     max_cycles: int = common.BENCH_ENV["max_cycles"]
@@ -83,6 +83,8 @@ class Args:
     """gradient steps per update"""
     ent_coef: str = "auto"
     """entropy coefficient ('auto' tunes it to the target entropy)"""
+    use_sde: bool = False
+    """generalised State-Dependent Exploration (gSDE) instead of independent Gaussian noise"""
     net_width: int = 64
     """units per hidden layer (two layers, actor and critics alike)"""
     threads: int = 1
@@ -118,6 +120,7 @@ def make_model(args: Args, venv, logger=None):
         train_freq=args.train_freq,
         gradient_steps=args.gradient_steps,
         ent_coef=ent,
+        use_sde=args.use_sde,
         policy_kwargs={"net_arch": [args.net_width] * 2},
         seed=args.seed,
         device="cpu",

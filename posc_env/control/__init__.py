@@ -21,12 +21,9 @@ import math
 import time
 from typing import Any
 
-from ..errors import DesignError
-from ..scenario import Scenario
-from ..validation import check_choice, check_positive_scalar
-from .assumptions import AssumptionReport, check_assumptions
-from .gains import AgentGains, Certificate, Design
-from .generator import (
+from posc_env.control.assumptions import AssumptionReport, check_assumptions
+from posc_env.control.gains import AgentGains, Certificate, Design
+from posc_env.control.generator import (
     GENERATOR_BOUNDS,
     algebraic_connectivity,
     check_generator_gain,
@@ -34,8 +31,8 @@ from .generator import (
     lemma1_bound,
     lyapunov_bound,
 )
-from .regulator import solve_regulator
-from .sampled import (
+from posc_env.control.regulator import solve_regulator
+from posc_env.control.sampled import (
     SampledCertificate,
     certify_at,
     lyapunov_certificate,
@@ -47,7 +44,7 @@ from .sampled import (
     verify_sampled_gains,
     whole_loop,
 )
-from .synthesis import (
+from posc_env.control.synthesis import (
     LMI_MARGIN,
     Q_MAX,
     certificate_from_gains,
@@ -56,13 +53,16 @@ from .synthesis import (
     theorem1,
     theorem2,
 )
-from .verification import (
+from posc_env.control.verification import (
     frequency_sweep_gain,
     max_sampling_period,
     tracking_loop,
     verify_gains,
     zero_frequency_gain,
 )
+from posc_env.errors import DesignError
+from posc_env.model.scenario import Scenario
+from posc_env.validation import check_choice, check_positive_scalar
 
 __all__ = [
     "AgentGains",
@@ -247,7 +247,7 @@ def paper_design(scenario: Scenario, feedback: str = "output") -> Design:
     DesignError
         When the published gains fail a check, or the scenario carries none.
     """
-    from ..scenarios import published_for
+    from posc_env.scenarios import published_for
 
     t0 = time.perf_counter()
     fb = check_choice(feedback, "feedback", FEEDBACKS)

@@ -3,13 +3,13 @@
 - Assumption 1: ``A_0`` Metzler with no eigenvalue of negative real part.
 - Assumption 2: every graph of the switching set connected (``lambda_2(L_p) > 0``), *proven*:
   each graph gets a proven lower bound on ``lambda_2`` (:func:`~.generator.lambda2_lower_bound`,
-  the inertia certificate of :mod:`posc_env.connectivity`), which is also what Lemma 1's bound
+  the inertia certificate of :mod:`posc_env.model.connectivity`), which is also what Lemma 1's bound
   on ``mu`` uses in :func:`posc_env.control.design`.
 - Assumption 3: the regulator equations of every agent have a solution ``X_i >= 0``,
   ``U_i >= 0`` (solved once per agent type).
 
 The model classes already reject most violations at construction (:class:`~posc_env.Pattern`,
-:class:`~posc_env.topology.Graph`); these checks repeat them as :class:`DesignError` so that a
+:class:`~posc_env.model.topology.Graph`); these checks repeat them as :class:`DesignError` so that a
 design never starts from data that bypassed them, and add Assumption 3, which needs a solve.
 """
 
@@ -19,12 +19,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import DesignError
-from ..scenario import Scenario
-from ..systems import EIG_TOL, Pattern
-from ..validation import Array
-from .generator import algebraic_connectivity, lambda2_lower_bound
-from .regulator import solve_regulator
+from posc_env.control.generator import algebraic_connectivity, lambda2_lower_bound
+from posc_env.control.regulator import solve_regulator
+from posc_env.errors import DesignError
+from posc_env.model.scenario import Scenario
+from posc_env.model.systems import EIG_TOL, Pattern
+from posc_env.validation import Array
 
 #: ``lambda_2`` at or below this counts as a disconnected graph.
 CONNECTIVITY_TOL = 1e-9

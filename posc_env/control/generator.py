@@ -5,7 +5,7 @@ With that ``mu`` every generator state ``w_i`` stays nonnegative and the disagre
 
 What is proven. The bound is only ever made *larger* by a smaller ``lambda`` or a larger
 ``||A_0||_2``, so :func:`lemma1_bound` on graphs uses, for each graph, the proven lower bound on
-``lambda_2`` of :func:`lambda2_lower_bound` (:mod:`posc_env.connectivity`: the inertia of a
+``lambda_2`` of :func:`lambda2_lower_bound` (:mod:`posc_env.model.connectivity`: the inertia of a
 sparse factorisation, with its rounding error bounded), and ``||A_0||_2`` as computed by LAPACK's
 backward-stable SVD, enlarged by a relative ``NORM_SLACK`` to cover its rounding. A gain that
 passes :func:`check_generator_gain` on graphs therefore meets Lemma 1's condition with the true
@@ -21,10 +21,10 @@ from typing import Any
 import numpy as np
 import scipy.sparse
 
-from ..connectivity import certify_lambda2
-from ..errors import DesignError
-from ..topology import Graph, laplacian_lambda2
-from ..validation import Array
+from posc_env.errors import DesignError
+from posc_env.model.connectivity import certify_lambda2
+from posc_env.model.topology import Graph, laplacian_lambda2
+from posc_env.validation import Array
 
 #: Relative enlargement of the computed ``||A_0||_2``: far above the SVD's rounding error for any
 #: pattern order that fits in memory (a small multiple of ``n0`` times ``2^-53``).
@@ -35,9 +35,10 @@ def algebraic_connectivity(graph: Graph | Any) -> float:
     """``lambda_2`` of a graph's Laplacian as computed (an estimate; Lemma 1 uses
     :func:`lambda2_lower_bound`).
 
-    Dense ``eigvalsh`` up to :data:`~posc_env.connectivity.DENSE_EIG_MAX` nodes; above, sparse
+    Dense ``eigvalsh`` up to :data:`~posc_env.model.connectivity.DENSE_EIG_MAX` nodes; above, sparse
     shift-invert Lanczos through one sparse LU with a minimum-degree ordering
-    (:func:`posc_env.connectivity.laplacian_lambda2`). A :class:`Graph` keeps its value (graphs
+    (:func:`posc_env.model.connectivity.laplacian_lambda2`). A :class:`Graph` keeps its value
+    (graphs
     are immutable) and is never made dense above that size. One agent: ``inf`` (nothing to
     agree with: Lemma 1's bound is then 1; fuzzing found that 0 here made the design of every
     one-agent scenario fail with "not connected").
@@ -57,7 +58,7 @@ def algebraic_connectivity(graph: Graph | Any) -> float:
 def lambda2_lower_bound(graph: Graph | Any) -> float:
     """A proven lower bound on ``lambda_2`` of a graph's Laplacian (what Lemma 1 needs).
 
-    :func:`posc_env.connectivity.certify_lambda2`: within a relative 1e-6 of
+    :func:`posc_env.model.connectivity.certify_lambda2`: within a relative 1e-6 of
     :func:`algebraic_connectivity` when the certificate's first shift works; ``0`` when nothing
     can be proven (a disconnected graph); ``inf`` for one agent. A :class:`Graph` keeps its
     certificate.

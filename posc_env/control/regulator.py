@@ -21,9 +21,9 @@ from typing import Any
 import numpy as np
 from scipy.optimize import linprog
 
-from ..errors import DesignError
-from ..systems import Agent, Pattern
-from ..validation import Array
+from posc_env.errors import DesignError
+from posc_env.model.systems import Agent, Pattern
+from posc_env.validation import Array
 
 #: Residual (max-abs, relative to the data's scale) below which the equations count as solved.
 RESIDUAL_TOL = 1e-9

@@ -6,7 +6,8 @@ is positive, and designs gains for which it is.
 
 One step of the sampled loop
 ----------------------------
-With ``Ad = e^{A h}``, ``Bd = ∫_0^h e^{A s} ds B`` (:func:`posc_env.discretisation.zoh`) and the
+With ``Ad = e^{A h}``, ``Bd = ∫_0^h e^{A s} ds B`` (:func:`posc_env.model.discretisation.zoh`) and
+the
 observer update the policy runs, ``xi[k+1] = Phi xi[k] + Gu u[k] + Gy y[k]``, the input
 ``u[k] = K1 xi[k] + K2 w_i[k]`` (output feedback) or ``K1 x[k] + K2 w_i[k]`` (state feedback)
 gives, in the coordinates ``(x, xbar = x - xi, w_i)`` of the paper's positivity argument::
@@ -26,7 +27,7 @@ entrywise nonnegative** (necessity: a negative entry ``(r, c)`` is reached from 
 Coordinates ``(x, xi)`` would not do: ``Bd K1 <= 0`` there for every ``h > 0``.
 
 Two observers are covered: ``"zoh"``, the exact ZOH discretisation of the paper's continuous
-observer with ``y`` held (what :class:`~posc_env.control.policy.ReferencePolicy` runs for
+observer with ``y`` held (what :class:`~posc_env.policies.reference.ReferencePolicy` runs for
 continuous-time gains: ``Phi = e^{(A - K3 C) h}``, ``[Gu, Gy] = ∫_0^h e^{(A - K3 C) s} ds
 [B, K3]``), and ``"discrete"``, the observer of the sampled plant that a sampled design uses
 (``Phi = Ad - K3 C``, ``Gu = Bd``, ``Gy = K3``; then ``xbar[k+1] = (Ad - K3 C) xbar + J d``).
@@ -90,11 +91,11 @@ import numpy as np
 from scipy.linalg import expm
 from scipy.optimize import brentq
 
-from ..discretisation import zoh
-from ..errors import DesignError
-from ..systems import Agent, Pattern
-from ..validation import Array
-from .gains import AgentGains, Certificate
+from posc_env.control.gains import AgentGains, Certificate
+from posc_env.errors import DesignError
+from posc_env.model.discretisation import zoh
+from posc_env.model.systems import Agent, Pattern
+from posc_env.validation import Array
 
 #: Periods looked at by default: ``(0, H_MAX]`` seconds.
 H_MAX = 2.0
@@ -255,7 +256,7 @@ def sampled_certificate(
 ) -> SampledCertificate:
     """The exact set of periods in ``[H_MIN, h_max]`` where :func:`step_matrix` is nonnegative.
 
-    For continuous-time gains run as :class:`~posc_env.control.policy.ReferencePolicy` runs them
+    For continuous-time gains run as :class:`~posc_env.policies.reference.ReferencePolicy` runs them
     (observer ``"zoh"``). See the module docstring for the method and its tolerances.
 
     Parameters
@@ -394,7 +395,7 @@ def sampled_regulator(agent: Agent, pattern: Pattern, h: float) -> tuple[Array, 
     Solved as the continuous-form equations of the Metzler system ``(Ad - I, Bd, C)`` with the
     pattern ``e^{A0 h} - I`` (same unknowns, same equations).
     """
-    from .regulator import solve_regulator
+    from posc_env.control.regulator import solve_regulator
 
     s = sampled_plant(agent, pattern, h)
     eye, eye0 = np.eye(agent.n), np.eye(pattern.n0)
@@ -561,7 +562,7 @@ def _state_lmi(
     """
     import cvxpy as cp
 
-    from .synthesis import _solve
+    from posc_env.control.synthesis import _solve
 
     n, m = Bd.shape
     q1 = cp.Variable(n)
@@ -640,7 +641,7 @@ def lyapunov_certificate(M: Any, N: Any, C: Any, margin: float = 1e-9) -> tuple[
     """
     import cvxpy as cp
 
-    from .synthesis import _solve
+    from posc_env.control.synthesis import _solve
 
     M, N, C = (np.asarray(v, float) for v in (M, N, C))
     k = M.shape[0]
@@ -692,7 +693,7 @@ def _observer_lp(Ad: Array, C: Array, J0: Array, c: Array, name: str) -> tuple[A
     """
     import cvxpy as cp
 
-    from .synthesis import _solve
+    from posc_env.control.synthesis import _solve
 
     n, l = Ad.shape[0], C.shape[0]
     p = cp.Variable(n)

@@ -44,12 +44,12 @@ except ImportError as exc:  # pragma: no cover - depends on the install
         "the controller design needs cvxpy and Clarabel: pip install 'posc_env[control]'"
     ) from exc
 
-from ..errors import DesignError
-from ..systems import Agent, Pattern
-from ..validation import Array
-from .gains import AgentGains
-from .regulator import solve_regulator
-from .verification import verify_gains
+from posc_env.control.gains import AgentGains
+from posc_env.control.regulator import solve_regulator
+from posc_env.control.verification import verify_gains
+from posc_env.errors import DesignError
+from posc_env.model.systems import Agent, Pattern
+from posc_env.validation import Array
 
 #: Default strictness margin of the matrix inequalities (``<= -margin I``).
 LMI_MARGIN = 1e-6

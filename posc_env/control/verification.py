@@ -31,11 +31,11 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import DesignError
-from ..systems import Agent, Pattern
-from ..validation import Array, as_matrix, check_shape
-from .gains import Certificate
-from .regulator import regulator_residual
+from posc_env.control.gains import Certificate
+from posc_env.control.regulator import regulator_residual
+from posc_env.errors import DesignError
+from posc_env.model.systems import Agent, Pattern
+from posc_env.validation import Array, as_matrix, check_shape
 
 #: Off-diagonal entries above ``-METZLER_TOL`` (scaled) count as nonnegative.
 METZLER_TOL = 1e-9
@@ -140,7 +140,7 @@ def max_sampling_period(agent: Agent, K1: Any, h_max: float = 10.0) -> float:
         ``max_dt`` of :func:`~posc_env.control.sampled.sampled_certificate` for state feedback
         (``h_max`` if the loop stays positive up to it).
     """
-    from .sampled import sampled_certificate
+    from posc_env.control.sampled import sampled_certificate
 
     K = np.asarray(K1, dtype=float)
     return sampled_certificate(agent, K, np.zeros((K.shape[0], 1)), h_max=h_max).max_dt

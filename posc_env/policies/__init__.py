@@ -2,13 +2,13 @@
 
 - :mod:`posc_env.policies.protocol` -- the ``predict`` contract and a helper for per-agent rules;
 - :mod:`posc_env.policies.heuristics` -- :class:`ZeroPolicy`, :class:`ConsensusPolicy`;
-- the certified reference controller is :class:`posc_env.control.policy.ReferencePolicy` (needs
-  the ``control`` extra), learned agents are :mod:`posc_env.sb3`'s.
+- the certified reference controller is :class:`posc_env.policies.reference.ReferencePolicy` (needs
+  the ``control`` extra), learned agents are :mod:`posc_env.rl.sb3`'s.
 """
 
 from __future__ import annotations
 
-from .heuristics import CONSENSUS_GAIN, ConsensusPolicy, ZeroPolicy
-from .protocol import DictPolicy, PolicyPredictor
+from posc_env.policies.heuristics import CONSENSUS_GAIN, ConsensusPolicy, ZeroPolicy
+from posc_env.policies.protocol import DictPolicy, PolicyPredictor
 
 __all__ = ["CONSENSUS_GAIN", "ConsensusPolicy", "DictPolicy", "PolicyPredictor", "ZeroPolicy"]

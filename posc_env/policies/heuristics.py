@@ -2,7 +2,7 @@
 
 Both are :class:`~posc_env.policies.DictPolicy` subclasses (stable-baselines3's ``predict``
 lifted to dicts, :class:`~posc_env.policies.PolicyPredictor`), so the benchmark scores them
-exactly like the reference controller (:class:`posc_env.control.policy.ReferencePolicy`) and the
+exactly like the reference controller (:class:`posc_env.policies.reference.ReferencePolicy`) and the
 learned agents.
 
 - :class:`ZeroPolicy` -- ``u_i = 0``. The open loop: every state stays nonnegative (the agents
@@ -19,8 +19,8 @@ from typing import Any
 
 import numpy as np
 
-from ..validation import Array, check_positive_scalar
-from .protocol import DictPolicy
+from posc_env.policies.protocol import DictPolicy
+from posc_env.validation import Array, check_positive_scalar
 
 __all__ = ["CONSENSUS_GAIN", "ConsensusPolicy", "ZeroPolicy"]
 

@@ -22,8 +22,8 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from ..errors import ValidationError
-from ..validation import Array
+from posc_env.errors import ValidationError
+from posc_env.validation import Array
 
 __all__ = ["DictPolicy", "PolicyPredictor"]
 

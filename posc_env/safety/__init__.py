@@ -8,7 +8,7 @@
 
 from __future__ import annotations
 
-from .shield import PositivityShield, ShieldResult
-from .wrappers import positivity_shield
+from posc_env.safety.shield import PositivityShield, ShieldResult
+from posc_env.safety.wrappers import positivity_shield
 
 __all__ = ["PositivityShield", "ShieldResult", "positivity_shield"]

@@ -58,7 +58,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from ..validation import Array
+from posc_env.validation import Array
 
 #: The shield asks for ``x_i[k+1]_j >= ROUNDOFF_MARGIN |(Phi_i x_i)_j|`` instead of ``>= 0``: a
 #: relative margin far below any meaningful level that absorbs the round-off of the env's own

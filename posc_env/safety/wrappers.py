@@ -37,10 +37,10 @@ from typing import Any
 import numpy as np
 from pettingzoo.utils.wrappers import BaseParallelWrapper
 
-from ..env import PositiveConsensusEnv
-from ..errors import ValidationError
-from ..validation import Array
-from .shield import PositivityShield, ShieldResult, segment_any
+from posc_env.envs.parallel import PositiveConsensusEnv
+from posc_env.errors import ValidationError
+from posc_env.safety.shield import PositivityShield, ShieldResult, segment_any
+from posc_env.validation import Array
 
 __all__ = ["PositivityShieldVectorEnv", "PositivityShieldWrapper", "positivity_shield"]
 
@@ -57,7 +57,7 @@ def positivity_shield(env: Any) -> Any:
     -------
     PositivityShieldWrapper or PositivityShieldVectorEnv
     """
-    from ..vector.env import VectorPositiveConsensusEnv
+    from posc_env.envs.vector import VectorPositiveConsensusEnv
 
     if isinstance(env, VectorPositiveConsensusEnv):
         return PositivityShieldVectorEnv(env)
@@ -77,7 +77,7 @@ def _count(stats: dict[str, float], res: ShieldResult) -> None:
 
 
 class PositivityShieldWrapper(BaseParallelWrapper):
-    """The positivity shield around a :class:`~posc_env.env.PositiveConsensusEnv`.
+    """The positivity shield around a :class:`~posc_env.envs.parallel.PositiveConsensusEnv`.
 
     Parameters
     ----------

@@ -28,10 +28,10 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import ValidationError
-from ..scenario import Scenario
-from ..systems import Agent, Pattern
-from ..validation import check_keys
+from posc_env.errors import ValidationError
+from posc_env.model.scenario import Scenario
+from posc_env.model.systems import Agent, Pattern
+from posc_env.validation import check_keys
 
 # --- the paper's example ----------------------------------------------------------------------
 

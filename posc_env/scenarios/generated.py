@@ -38,7 +38,8 @@ Generator gain (what is proven).
     ``generator_gain = mu_factor * ||A_0||_2 / lambda + 1`` with ``lambda`` the smallest
     *proven lower bound* on ``lambda_2`` over the graphs
     (:func:`posc_env.control.generator.lemma1_bound` on the graphs: the inertia certificate of
-    :mod:`posc_env.connectivity`, one sparse factorisation per graph, rounding errors bounded),
+    :mod:`posc_env.model.connectivity`, one sparse factorisation per graph, rounding errors
+    bounded),
     so Lemma 1's condition ``mu >= ||A_0||_2 / lambda_2 + 1`` holds with the true ``lambda_2`` of
     every graph, by proof, not by estimate. The bound is within a relative 1e-6 of the computed
     ``lambda_2``.
@@ -56,13 +57,13 @@ from typing import Any
 
 import numpy as np
 
-from ..control.generator import lemma1_bound
-from ..disturbance import make_disturbance
-from ..errors import InputTypeError, ValidationError
-from ..scenario import Scenario
-from ..systems import Agent, Pattern
-from ..topology import Graph
-from ..validation import (
+from posc_env.control.generator import lemma1_bound
+from posc_env.errors import InputTypeError, ValidationError
+from posc_env.model.disturbance import make_disturbance
+from posc_env.model.scenario import Scenario
+from posc_env.model.systems import Agent, Pattern
+from posc_env.model.topology import Graph
+from posc_env.validation import (
     Array,
     check_integer,
     check_positive_scalar,

@@ -30,10 +30,10 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import ValidationError
-from ..scenario import Scenario
-from ..systems import Agent
-from ..validation import check_real_scalar
+from posc_env.errors import ValidationError
+from posc_env.model.scenario import Scenario
+from posc_env.model.systems import Agent
+from posc_env.validation import check_real_scalar
 
 
 def perturb(scenario: Scenario, rel: float, seed: int | None = None) -> Scenario:

@@ -10,8 +10,8 @@
 
 from __future__ import annotations
 
-from .config import EnvConfig, make_config
-from .layout import Layout
-from .simulator import Simulator
+from posc_env.sim.config import EnvConfig, make_config
+from posc_env.sim.layout import Layout
+from posc_env.sim.simulator import Simulator
 
 __all__ = ["EnvConfig", "Layout", "Simulator", "make_config"]

@@ -17,10 +17,10 @@ from typing import Any
 import numpy as np
 from scipy.linalg import expm
 
-from ..disturbance import Disturbance, make_disturbance
-from ..errors import ValidationError
-from ..scenario import Scenario
-from ..validation import check_choice, check_integer, check_positive_scalar
+from posc_env.errors import ValidationError
+from posc_env.model.disturbance import Disturbance, make_disturbance
+from posc_env.model.scenario import Scenario
+from posc_env.validation import check_choice, check_integer, check_positive_scalar
 
 __all__ = [
     "MAX_CYCLES",
@@ -117,13 +117,13 @@ def resolve_scenario(scenario: Any) -> Scenario:
     if isinstance(scenario, Scenario):
         return scenario
     if isinstance(scenario, (str, os.PathLike)):
-        from ..registry import make_scenario, scenario_names
+        from posc_env.scenarios.registry import make_scenario, scenario_names
 
         text = os.fspath(scenario)
         if text in scenario_names():
             return make_scenario(text)
         if text.lower().endswith((".yaml", ".yml", ".json")):
-            from ..io import load
+            from posc_env.scenarios.io import load
 
             return load(text)
         raise ValidationError(

@@ -10,7 +10,7 @@ from __future__ import annotations
 import gymnasium
 import numpy as np
 
-from .config import EnvConfig
+from posc_env.sim.config import EnvConfig
 
 __all__ = ["Layout"]
 

@@ -16,8 +16,8 @@ from typing import Any
 import gymnasium
 import numpy as np
 
-from ..errors import InputTypeError, ValidationError
-from ..validation import Array, as_vector, check_initial
+from posc_env.errors import InputTypeError, ValidationError
+from posc_env.validation import Array, as_vector, check_initial
 
 __all__ = ["OPTION_KEYS", "parse_options", "parse_seeds"]
 

@@ -3,7 +3,7 @@
 Every env view is this simulator: :func:`posc_env.parallel_env` (and through it the AEC
 :func:`posc_env.env`) is one copy seen as dicts, :func:`posc_env.vector_env` is E copies seen
 as arrays with automatic reset (as VMAS's Gymnasium env is its batched env with one copy).
-Discretisation (:class:`~posc_env.engine.Engine`'s cached exact matrices), the split of a step
+Discretisation (:class:`~posc_env.sim.engine.Engine`'s cached exact matrices), the split of a step
 at switching instants and disturbance breakpoints, the generator step (dense, or sparse by
 uniformisation above ``SPARSE_GRAPH_ABOVE`` agents), rewards, action checks and clipping,
 observations and reset parsing (:mod:`posc_env.sim.options`) live here once.
@@ -34,15 +34,15 @@ import gymnasium
 import numpy as np
 import scipy.sparse as sp
 
-from ..discretisation import consensus_exponential
-from ..engine import Engine
-from ..errors import NonFiniteError, ValidationError
-from ..topology import TIME_TOL, ExplicitSwitching, PeriodicSwitching
-from ..validation import Array
-from .buffers import BufferPool
-from .config import EnvConfig
-from .layout import Layout
-from .options import Overrides, parse_options, parse_seeds
+from posc_env.errors import NonFiniteError, ValidationError
+from posc_env.model.discretisation import consensus_exponential
+from posc_env.model.topology import TIME_TOL, ExplicitSwitching, PeriodicSwitching
+from posc_env.sim.buffers import BufferPool
+from posc_env.sim.config import EnvConfig
+from posc_env.sim.engine import Engine
+from posc_env.sim.layout import Layout
+from posc_env.sim.options import Overrides, parse_options, parse_seeds
+from posc_env.validation import Array
 
 __all__ = ["Simulator"]
 
@@ -910,7 +910,7 @@ class Simulator:
         )
 
     def infos(self) -> dict[str, Any]:
-        """The batched infos of the last step (see :mod:`posc_env.vector.env`)."""
+        """The batched infos of the last step (see :mod:`posc_env.envs.vector`)."""
         X, Y, err, y0, viol = self._last
         E, N, l, h = self.num_envs, self.N, self.l, self.dt
         if self._sync is not None:

@@ -1,13 +1,14 @@
 """Reproduce the simulation section of the paper (its Figs. 2-3, which the source lacks).
 
-Run ``python -m posc_env.paper --out DIR`` (``--help`` for the options). It
+Run ``python -m posc_env.evaluation.reproduction --out DIR`` (``--help`` for the options). It
 
 1. takes the paper's gains (``--gains paper``, the published ones, verified) or designs them
    afresh (``--gains designed``), for the output-feedback controller ``con-obs-2`` or the
    state-feedback one ``con-obs-1`` (``--feedback``);
 2. prints the regulator solutions next to the published ones, the gains, ``mu`` against
    Lemma 1's bound, and ``lambda_2(L_p)`` of both graphs;
-3. integrates the continuous-time closed loop (:mod:`posc_env.closed_loop`) with ``d = 0`` and
+3. integrates the continuous-time closed loop (:mod:`posc_env.evaluation.closed_loop`) with ``d =
+0`` and
    with ``d = |sin(0.01 t)|`` from one initial state (``--x0 FILE.json`` mapping agent name to
    state, else uniform in [0, 7] from ``numpy.random.default_rng(--seed)``);
 4. writes ``DIR/metrics.json`` and the PNG figures listed in :data:`FIGURES`.
@@ -40,15 +41,21 @@ from typing import Any
 
 import numpy as np
 
-from . import metrics
-from .closed_loop import ClosedLoop, Trajectory
-from .control import lemma1_bound
-from .control.gains import Design
-from .control.policy import resolve_design
-from .errors import ValidationError
-from .scenario import Scenario
-from .scenarios import paper, published_for
-from .validation import Array, as_vector, check_choice, check_nonnegative, check_positive_scalar
+from posc_env.control import lemma1_bound
+from posc_env.control.gains import Design
+from posc_env.errors import ValidationError
+from posc_env.evaluation import metrics
+from posc_env.evaluation.closed_loop import ClosedLoop, Trajectory
+from posc_env.model.scenario import Scenario
+from posc_env.policies.reference import resolve_design
+from posc_env.scenarios import paper, published_for
+from posc_env.validation import (
+    Array,
+    as_vector,
+    check_choice,
+    check_nonnegative,
+    check_positive_scalar,
+)
 
 #: Figure files written to the output folder, with what they show.
 FIGURES = {
@@ -450,9 +457,9 @@ def write_figures(rep: Reproduction, out: str | Path, dpi: int = 80) -> list[Pat
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m posc_env.paper``; returns the exit status."""
+    """``python -m posc_env.evaluation.reproduction``; returns the exit status."""
     p = argparse.ArgumentParser(
-        prog="python -m posc_env.paper",
+        prog="python -m posc_env.evaluation.reproduction",
         description="Reproduce the simulation section of Li, Tang & Li, Robust Positive "
         "Consensus for Heterogeneous Multi-agent Systems (Figs. 2-3 and the numbers behind them).",
     )

@@ -8,10 +8,10 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import ValidationError
-from ..sb3 import SharedLayout, VecEnv, check_action_scale, checked_actions, slot_seeds
-from ..validation import Array, check_positive_scalar
-from .env import VectorPositiveConsensusEnv
+from posc_env.envs.vector import VectorPositiveConsensusEnv
+from posc_env.errors import ValidationError
+from posc_env.rl.sb3 import SharedLayout, VecEnv, check_action_scale, checked_actions, slot_seeds
+from posc_env.validation import Array, check_positive_scalar
 
 __all__ = ["VectorSharedVecEnv", "sb3_vec_env"]
 
@@ -19,8 +19,8 @@ __all__ = ["VectorSharedVecEnv", "sb3_vec_env"]
 def sb3_vec_env(venvs: Any, action_scale: float | None = None, reward_scale: float = 1.0) -> Any:
     """A stable-baselines3 ``VecEnv`` whose slots are all agents of one or more vector_envs.
 
-    The batched twin of :class:`posc_env.sb3.SharedPolicyVecEnv` (same observations: parts
-    padded to common offsets and a one-hot agent id, :class:`posc_env.sb3.SharedLayout`; same
+    The batched twin of :class:`posc_env.rl.sb3.SharedPolicyVecEnv` (same observations: parts
+    padded to common offsets and a one-hot agent id, :class:`posc_env.rl.sb3.SharedLayout`; same
     actions in ``[-1, 1]`` times ``action_scale``; same ``dones``, ``terminal_observation``,
     ``TimeLimit.truncated`` and ``episode`` infos), stepping all copies in one batched step.
     Slot ``c * N + i`` is agent i of copy c, the copies of ``venvs[0]`` first.

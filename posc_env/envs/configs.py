@@ -13,14 +13,14 @@ positive *by certificate* at this period is the exact sampled-data certificate's
 continuous-time output-feedback gains are at no period, the sampled design ``design(dt=0.4)``
 is.
 
-Scenarios in a config are a registered name (``"paper"``, :mod:`posc_env.registry`), a
-:class:`~posc_env.scenario.Scenario`, or the path of a YAML/JSON scenario file
-(:func:`posc_env.io.load`); :func:`resolve` turns a config into the keyword arguments
+Scenarios in a config are a registered name (``"paper"``, :mod:`posc_env.scenarios.registry`), a
+:class:`~posc_env.model.scenario.Scenario`, or the path of a YAML/JSON scenario file
+(:func:`posc_env.scenarios.io.load`); :func:`resolve` turns a config into the keyword arguments
 ``parallel_env`` and ``vector_env`` take.
 
 Example
 -------
->>> import posc_env.configs as configs
+>>> import posc_env.envs.configs as configs
 >>> env = configs.make("bench-v0", disturbance="abs_sin")
 >>> env.dt, env.max_cycles
 (0.4, 250)
@@ -31,9 +31,9 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from .errors import ValidationError
-from .io import FORMATS
-from .scenario import Scenario
+from posc_env.errors import ValidationError
+from posc_env.model.scenario import Scenario
+from posc_env.scenarios.io import FORMATS
 
 #: The benchmark env (``"bench-v0"``).
 BENCH_V0: dict[str, Any] = {
@@ -49,10 +49,11 @@ _CONFIGS: dict[str, dict[str, Any]] = {"bench-v0": BENCH_V0}
 
 
 def _load_suites() -> None:
-    """Register the task suite's configs (``"suite-v0/..."``, :mod:`posc_env.suite`) once."""
+    """Register the task suite's configs (``"suite-v0/..."``, :mod:`posc_env.evaluation.suite`)
+    once."""
     import importlib
 
-    importlib.import_module(f"{__package__}.suite")
+    importlib.import_module("posc_env.evaluation.suite")
 
 
 def names() -> list[str]:
@@ -83,10 +84,10 @@ def get(name: str) -> dict[str, Any]:
 
 
 def scenario(spec: Any) -> Any:
-    """A Scenario or a registered scenario name (:mod:`posc_env.registry`) as it is; a
+    """A Scenario or a registered scenario name (:mod:`posc_env.scenarios.registry`) as it is; a
     ``.yaml``/``.yml``/``.json`` path loaded (:func:`posc_env.sim.config.resolve_scenario`)."""
-    from .registry import scenario_names
-    from .sim.config import resolve_scenario
+    from posc_env.scenarios.registry import scenario_names
+    from posc_env.sim.config import resolve_scenario
 
     if isinstance(spec, Scenario) or (isinstance(spec, str) and spec in scenario_names()):
         return spec
@@ -106,13 +107,13 @@ def resolve(kwargs: dict[str, Any]) -> dict[str, Any]:
 
 def make(name: str = "bench-v0", **overrides: Any) -> Any:
     """``parallel_env`` of the config ``name``, with ``overrides`` on top."""
-    from . import parallel_env
+    from posc_env import parallel_env
 
     return parallel_env(**resolve({**get(name), **overrides}))
 
 
 def make_vector(num_envs: int, name: str = "bench-v0", **overrides: Any) -> Any:
     """``vector_env(num_envs, ...)`` of the config ``name``, with ``overrides`` on top."""
-    from .vector import vector_env
+    from posc_env.envs.vector import vector_env
 
     return vector_env(num_envs, **resolve({**get(name), **overrides}))

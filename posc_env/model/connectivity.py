@@ -58,7 +58,7 @@ import numpy as np
 import scipy.sparse
 import scipy.sparse.linalg
 
-from .errors import ValidationError
+from posc_env.errors import ValidationError
 
 #: Laplacians up to this many nodes get a dense eigenvalue solve (:func:`laplacian_lambda2`).
 DENSE_EIG_MAX = 300

@@ -3,7 +3,7 @@
 Two ways in, both needing the ``marl`` extra (``pip install "posc_env[marl]"``):
 
 - :func:`group_map` for TorchRL's own PettingZoo path: agents of one type (identical
-  ``(A, B, C, D)``, :meth:`~posc_env.scenario.Scenario.agent_types`) share their specs, so
+  ``(A, B, C, D)``, :meth:`~posc_env.model.scenario.Scenario.agent_types`) share their specs, so
   ``PettingZooWrapper(posc_env.parallel_env(), group_map=group_map(env))`` stacks each type's
   observations, actions and rewards into one tensor;
 - :class:`PoscTorchRLEnv`, a TorchRL ``EnvBase`` over the batched engine
@@ -43,7 +43,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import ValidationError
+from posc_env.errors import ValidationError
 
 try:
     import torch
@@ -51,7 +51,7 @@ try:
     from torchrl.data import Bounded, Categorical, Composite, Unbounded
     from torchrl.envs import EnvBase
 except ImportError as exc:  # pragma: no cover - exercised without the extra only
-    raise ImportError("posc_env.torchrl needs TorchRL: pip install 'posc_env[marl]'") from exc
+    raise ImportError("posc_env.rl.torchrl needs TorchRL: pip install 'posc_env[marl]'") from exc
 
 __all__ = ["PoscTorchRLEnv", "group_map"]
 
@@ -122,7 +122,7 @@ class PoscTorchRLEnv(EnvBase):
     batch_locked = True
 
     def __init__(self, num_envs: int = 1, *, device: Any = None, **kwargs: Any) -> None:
-        from .vector import vector_env
+        from posc_env.envs.vector import vector_env
 
         venv = vector_env(num_envs, **kwargs)
         super().__init__(device=device, batch_size=torch.Size([venv.num_envs]))

@@ -26,14 +26,20 @@ import numpy as np
 import scipy.sparse
 import scipy.sparse.csgraph
 
-from .connectivity import (
+from posc_env.errors import InputTypeError, ValidationError
+from posc_env.model.connectivity import (
     DENSE_EIG_MAX,
     Lambda2Certificate,
     certify_lambda2,
     laplacian_lambda2,
 )
-from .errors import InputTypeError, ValidationError
-from .validation import Array, as_vector, check_keys, check_positive_scalar, check_time_scale
+from posc_env.validation import (
+    Array,
+    as_vector,
+    check_keys,
+    check_positive_scalar,
+    check_time_scale,
+)
 
 #: Two times closer than this are the same instant (guards k*dt against a switching time).
 TIME_TOL = 1e-9
@@ -140,12 +146,14 @@ class Graph:
 
     def lambda2(self) -> float:
         """Algebraic connectivity: the second smallest eigenvalue of the Laplacian, as computed
-        (:func:`~posc_env.connectivity.laplacian_lambda2`; ``inf`` for one agent). An estimate:
+        (:func:`~posc_env.model.connectivity.laplacian_lambda2`; ``inf`` for one agent). An
+        estimate:
         Lemma 1 uses the proven bound of :meth:`lambda2_certificate`."""
         return self._cached("lambda2", lambda: laplacian_lambda2(self._laplacian_operator()))
 
     def lambda2_certificate(self) -> Lambda2Certificate:
-        """A proven lower bound on ``lambda_2`` (:func:`~posc_env.connectivity.certify_lambda2`:
+        """A proven lower bound on ``lambda_2``
+        (:func:`~posc_env.model.connectivity.certify_lambda2`:
         the inertia of one sparse factorisation of ``L - sigma I``), built once; ``lower`` is
         within a relative 1e-6 of :meth:`lambda2` (``inf`` for one agent)."""
         return self._cached(

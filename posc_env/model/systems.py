@@ -14,8 +14,8 @@ from typing import Any
 
 import numpy as np
 
-from .errors import ValidationError
-from .validation import Array, as_matrix, check_metzler, check_nonnegative, check_shape
+from posc_env.errors import ValidationError
+from posc_env.validation import Array, as_matrix, check_metzler, check_nonnegative, check_shape
 
 #: Eigenvalues of A0 with real part above ``-EIG_TOL`` count as "not negative".
 EIG_TOL = 1e-9

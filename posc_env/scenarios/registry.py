@@ -1,8 +1,8 @@
 """Named scenarios: ``parallel_env(scenario="paper")`` and friends.
 
-A name maps to a factory that builds a fresh :class:`~posc_env.scenario.Scenario`. The
+A name maps to a factory that builds a fresh :class:`~posc_env.model.scenario.Scenario`. The
 envs, ``train.ppo --scenario`` and the benchmark accept a registered name, a YAML/JSON path
-(:func:`posc_env.io.load`) or a Scenario object.
+(:func:`posc_env.scenarios.io.load`) or a Scenario object.
 
 ======================  ========================================================================
 name                    scenario
@@ -20,8 +20,8 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from .errors import ValidationError
-from .scenario import Scenario
+from posc_env.errors import ValidationError
+from posc_env.model.scenario import Scenario
 
 __all__ = ["make_scenario", "register_scenario", "scenario_names"]
 
@@ -60,20 +60,20 @@ def make_scenario(name: str) -> Scenario:
 
 
 def _paper() -> Scenario:
-    from .scenarios import paper
+    from posc_env.scenarios import paper
 
     return paper()
 
 
 def _paper_abs_sin() -> Scenario:
-    from .scenarios import paper
+    from posc_env.scenarios import paper
 
     return paper(disturbance="abs_sin")
 
 
 def _random(n: int) -> Callable[[], Scenario]:
     def build() -> Scenario:
-        from .scenarios import random
+        from posc_env.scenarios import random
 
         return random(n, seed=0)
 

@@ -1,4 +1,4 @@
-"""stable-baselines3 adapters for :class:`~posc_env.env.PositiveConsensusEnv`.
+"""stable-baselines3 adapters for :class:`~posc_env.envs.parallel.PositiveConsensusEnv`.
 
 SuperSuit's vector path needs one observation and one action space for all agents, which this
 env does not have (observation sizes 8 and 7, action sizes m_i). This module has two ways in:
@@ -42,9 +42,9 @@ from typing import Any
 import gymnasium
 import numpy as np
 
-from .env import PositiveConsensusEnv
-from .errors import ValidationError
-from .validation import (
+from posc_env.envs.parallel import PositiveConsensusEnv
+from posc_env.errors import ValidationError
+from posc_env.validation import (
     Array,
     as_vector,
     check_keys,
@@ -57,7 +57,7 @@ try:  # the adapters need stable-baselines3; the rest of posc_env does not
     from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 except ImportError as exc:  # pragma: no cover - exercised only without the extra
     raise ImportError(
-        "posc_env.sb3 needs stable-baselines3 and torch; install the 'rl' extra: "
+        "posc_env.rl.sb3 needs stable-baselines3 and torch; install the 'rl' extra: "
         "pip install 'posc_env[rl]'"
     ) from exc
 
@@ -905,7 +905,7 @@ def _load_normalizer(
             raise ValidationError(
                 f"{legacy}: a pickled normalizer; load_checkpoint reads only {NORMALIZER_FILE} "
                 "(JSON). If you trust the file, convert the checkpoint once with "
-                f"posc_env.sb3.convert_checkpoint({str(cfg_file.parent)!r})"
+                f"posc_env.rl.sb3.convert_checkpoint({str(cfg_file.parent)!r})"
             )
         if expected:
             raise ValidationError(
@@ -955,7 +955,7 @@ def _config(path: Path) -> tuple[dict[str, Any], Path]:
     if not isinstance(cfg["normalize"], bool):
         raise ValidationError(f"{cfg_file}: normalize must be true or false")
     if "files" not in cfg or "layout" not in cfg:
-        legacy = " or convert it with posc_env.sb3.convert_checkpoint (trusted files only)"
+        legacy = " or convert it with posc_env.rl.sb3.convert_checkpoint (trusted files only)"
         raise ValidationError(
             f"{cfg_file}: no 'files' and 'layout' records (a checkpoint written before "
             f"checksummed checkpoints); retrain it{legacy}"
@@ -1020,7 +1020,7 @@ def load_checkpoint(
     cfg, cfg_file = _config(path)
     algo = cfg["algo"]
     if env is None:
-        from . import parallel_env
+        from posc_env import parallel_env
 
         try:
             env = parallel_env(**cfg["env"])
@@ -1074,7 +1074,7 @@ def convert_checkpoint(path: str | Path) -> Path:
     Path
         The updated ``config.json``.
     """
-    from . import parallel_env
+    from posc_env import parallel_env
 
     path = Path(path)
     cfg_file = path / "config.json"

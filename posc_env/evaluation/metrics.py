@@ -1,4 +1,4 @@
-"""Scores of recorded episodes (:class:`~posc_env.rollout.Rollout`).
+"""Scores of recorded episodes (:class:`~posc_env.evaluation.rollout.Rollout`).
 
 :data:`EPISODE_METRICS` is the one table of per-episode scores: :func:`summary` reports every
 entry under ``"scores"`` and the benchmark (``python -m baselines.compare``) makes a column of
@@ -17,9 +17,9 @@ from typing import Any
 
 import numpy as np
 
-from .errors import ValidationError
-from .rollout import Rollout
-from .validation import Array
+from posc_env.errors import ValidationError
+from posc_env.evaluation.rollout import Rollout
+from posc_env.validation import Array
 
 
 def _trapz(values: Array, t: Array) -> Array:

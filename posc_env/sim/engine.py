@@ -8,7 +8,8 @@ generator state is ``W`` with rows ``w_i^T`` (shape (N, n0)), and ``x0`` is the 
 :class:`Engine` gives, for a piece of length ``h`` with the input held constant (zero-order
 hold), the stacked agent matrices and disturbance kernels, the pattern step ``e^{A0 h}`` and the
 generator step ``e^{-mu L h}`` of each graph, from exact matrix exponentials
-(:mod:`posc_env.discretisation`), cached per piece length. The one stepping implementation that
+(:mod:`posc_env.model.discretisation`), cached per piece length. The one stepping implementation
+that
 uses them, splitting steps at switching instants and disturbance breakpoints, is
 :class:`posc_env.sim.Simulator`.
 """
@@ -23,11 +24,16 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from .discretisation import consensus_exponential, disturbance_kernels, quadrature_kernels, zoh
-from .disturbance import Disturbance
-from .scenario import Scenario
-from .topology import TIME_TOL
-from .validation import Array
+from posc_env.model.discretisation import (
+    consensus_exponential,
+    disturbance_kernels,
+    quadrature_kernels,
+    zoh,
+)
+from posc_env.model.disturbance import Disturbance
+from posc_env.model.scenario import Scenario
+from posc_env.model.topology import TIME_TOL
+from posc_env.validation import Array
 
 #: Stacked systems with more states than this are stepped with sparse block-diagonal matrices.
 SPARSE_ABOVE = 256

@@ -1,12 +1,13 @@
 """Worst-case search for a policy's empirical L2 gain from ``d`` to ``e``.
 
 The empirical gain of one disturbance is measured with *paired* rollouts
-(:func:`posc_env.metrics.l2_gain`): the same env seed (initial state, switching schedule) once
+(:func:`posc_env.evaluation.metrics.l2_gain`): the same env seed (initial state, switching
+schedule) once
 with the disturbance and once without, so that ``e_d - e_0`` is exactly the disturbance's
 contribution for a linear loop, and ``gain = sqrt(max_i ∫||e_d,i - e_0,i||^2 / ∫||d||^2)``.
 
 The search runs over parametrised families of nonnegative disturbances, each a
-:func:`posc_env.disturbance.make_disturbance` spec, integrated exactly by the env:
+:func:`posc_env.model.disturbance.make_disturbance` spec, integrated exactly by the env:
 
 ============  =============================================  =================================
 family        signal                                         parameters (search box)
@@ -38,9 +39,9 @@ from typing import Any
 import numpy as np
 from scipy.optimize import minimize
 
-from . import metrics
-from .errors import ValidationError
-from .rollout import rollout
+from posc_env.errors import ValidationError
+from posc_env.evaluation import metrics
+from posc_env.evaluation.rollout import rollout
 
 FAMILIES = ("step", "pulse", "abs_sin", "noise")
 
@@ -162,7 +163,7 @@ def worst_case_gain(
             f"worst_case_gain: families must be a non-empty subset of {FAMILIES}; found "
             f"{list(families)!r}"
         )
-    from . import parallel_env
+    from posc_env import parallel_env
 
     env0 = parallel_env(disturbance="none", **env_kwargs)
     r0 = rollout(env0, policy, seed=seed)

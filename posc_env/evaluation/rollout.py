@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from .validation import Array
+from posc_env.validation import Array
 
 
 @dataclass(frozen=True)

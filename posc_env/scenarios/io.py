@@ -30,9 +30,9 @@ import os
 from pathlib import Path
 from typing import Any
 
-from .errors import ValidationError
-from .scenario import Scenario
-from .scenarios import from_dict, to_dict
+from posc_env.errors import ValidationError
+from posc_env.model.scenario import Scenario
+from posc_env.scenarios import from_dict, to_dict
 
 __all__ = ["load", "save"]
 

@@ -14,11 +14,11 @@ from typing import Any
 
 import numpy as np
 
-from .disturbance import Disturbance, make_disturbance
-from .errors import InputTypeError, ValidationError
-from .systems import Agent, Pattern, check_agents
-from .topology import Graph, Switching, switching_from_spec
-from .validation import (
+from posc_env.errors import InputTypeError, ValidationError
+from posc_env.model.disturbance import Disturbance, make_disturbance
+from posc_env.model.systems import Agent, Pattern, check_agents
+from posc_env.model.topology import Graph, Switching, switching_from_spec
+from posc_env.validation import (
     MAX_INITIAL,
     Array,
     as_array,
@@ -42,7 +42,7 @@ class Scenario:
     graphs : sequence of Graph or of edge lists
         The switching set; each connected.
     switching : Switching or mapping
-        The switching signal over ``graphs`` (see :mod:`posc_env.topology`).
+        The switching signal over ``graphs`` (see :mod:`posc_env.model.topology`).
     disturbance : Disturbance, str, mapping or callable
         The default disturbance of envs built on this scenario.
     generator_gain : float

@@ -10,7 +10,7 @@ Save an episode as a GIF (or an MP4) from ``render_mode="rgb_array"`` frames wit
 ``pip install imageio[ffmpeg]``)::
 
     import posc_env
-    from posc_env.render import record_episode
+    from posc_env.envs.render import record_episode
 
     env = posc_env.parallel_env(render_mode="rgb_array", max_cycles=150)
     record_episode(env, posc_env.ReferencePolicy(env), "episode.gif", seed=0)
@@ -28,8 +28,8 @@ from typing import Any
 
 import numpy as np
 
-from .scenario import Scenario
-from .validation import Array
+from posc_env.model.scenario import Scenario
+from posc_env.validation import Array
 
 
 def _matplotlib() -> Any:
@@ -207,7 +207,7 @@ def save_video(frames: Sequence[Array], path: str | os.PathLike[str], fps: float
         import imageio.v3 as iio
     except ImportError as exc:  # pragma: no cover - depends on the install
         raise ImportError("saving videos needs imageio: pip install 'posc_env[render]'") from exc
-    from .errors import ValidationError
+    from posc_env.errors import ValidationError
 
     if len(frames) == 0:
         raise ValidationError("save_video: no frames to write")
@@ -245,8 +245,8 @@ def record_episode(
     ``obs -> actions``). One frame per step plus the reset's; ``fps`` defaults to the env's
     ``metadata["render_fps"]``. Returns ``path`` (see :func:`save_video`).
     """
-    from .errors import ValidationError
-    from .rollout import act
+    from posc_env.errors import ValidationError
+    from posc_env.evaluation.rollout import act
 
     if getattr(env, "render_mode", None) != "rgb_array":
         raise ValidationError(

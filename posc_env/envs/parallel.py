@@ -8,11 +8,11 @@ import gymnasium
 import numpy as np
 from pettingzoo import ParallelEnv
 
-from .errors import ValidationError
-from .scenario import Scenario
-from .sim import EnvConfig, Simulator, make_config
-from .topology import Schedule
-from .validation import Array, check_choice
+from posc_env.errors import ValidationError
+from posc_env.model.scenario import Scenario
+from posc_env.model.topology import Schedule
+from posc_env.sim import EnvConfig, Simulator, make_config
+from posc_env.validation import Array, check_choice
 
 RENDER_MODES = ("human", "rgb_array")
 
@@ -122,11 +122,11 @@ class PositiveConsensusEnv(ParallelEnv):
     ```
 
     - ``scenario``: a registered name (``"paper"``, ``"paper-abs-sin"``, ``"random-32"``,
-      ``"random-128"``: :mod:`posc_env.registry`), a YAML/JSON file path
-      (:func:`posc_env.io.load`) or a :class:`~posc_env.scenario.Scenario`.
+      ``"random-128"``: :mod:`posc_env.scenarios.registry`), a YAML/JSON file path
+      (:func:`posc_env.scenarios.io.load`) or a :class:`~posc_env.model.scenario.Scenario`.
     - ``dt``: sampling period in seconds. ``max_cycles``: steps per episode.
     - ``disturbance``: ``None`` (the scenario's), ``"none"``, ``"abs_sin"``, a spec mapping, a
-      :class:`~posc_env.disturbance.Disturbance` or a callable ``t -> (q,)``.
+      :class:`~posc_env.model.disturbance.Disturbance` or a callable ``t -> (q,)``.
     - ``observation``, ``reference``, ``positivity``: the modes above.
     - ``positivity_weight``: weight of ``v_i^2`` in the reward (>= 0).
     - ``positivity_tol``: a state component below ``-positivity_tol`` ends the episode with
@@ -451,7 +451,7 @@ class PositiveConsensusEnv(ParallelEnv):
             return None
         self._require_reset("render()")
         if self._renderer is None:
-            from .render import Renderer
+            from posc_env.envs.render import Renderer
 
             self._renderer = Renderer(self.scenario, human=self.render_mode == "human")
         frame = self._renderer.draw(self._history, int(self.sim._graph[0]))

@@ -3,7 +3,7 @@
 Presets carry a closed form that the discretisation integrates exactly: on each smooth piece
 between :meth:`Disturbance.breakpoints` the signal is ``alpha + beta sin(w t) + gamma cos(w t)``
 (see :meth:`Disturbance.coefficients`). A user callable has no closed form and is integrated by
-Gauss--Legendre quadrature (see :mod:`posc_env.discretisation`).
+Gauss--Legendre quadrature (see :mod:`posc_env.model.discretisation`).
 
 ====================  ==========================================  ==========================
 preset                signal                                      spec
@@ -45,8 +45,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from .errors import InputTypeError, ValidationError
-from .validation import (
+from posc_env.errors import InputTypeError, ValidationError
+from posc_env.validation import (
     Array,
     as_array,
     as_vector,

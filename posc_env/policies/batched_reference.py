@@ -1,4 +1,4 @@
-"""The paper's reference controller batched over :func:`~posc_env.vector.env.vector_env` arrays."""
+"""The paper's reference controller batched over :func:`~posc_env.envs.vector.vector_env` arrays."""
 
 from __future__ import annotations
 
@@ -6,9 +6,9 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import ValidationError
-from ..validation import Array
-from .env import VectorPositiveConsensusEnv
+from posc_env.envs.vector import VectorPositiveConsensusEnv
+from posc_env.errors import ValidationError
+from posc_env.validation import Array
 
 __all__ = ["BatchedReferencePolicy"]
 
@@ -16,7 +16,7 @@ __all__ = ["BatchedReferencePolicy"]
 class BatchedReferencePolicy:
     """The paper's distributed controller acting on :func:`vector_env` arrays.
 
-    The same controller as :class:`posc_env.control.policy.ReferencePolicy` (same gains, same
+    The same controller as :class:`posc_env.policies.reference.ReferencePolicy` (same gains, same
     exact-ZOH observer, same clipping), for all copies at once: one product per gain matrix.
 
     Parameters
@@ -29,7 +29,7 @@ class BatchedReferencePolicy:
         As for ``ReferencePolicy`` (default ``"output"``, or the Design's own).
     uncertified : {"warn", "raise", "ignore"}
         As for ``ReferencePolicy``: the env's ``dt`` outside the gains' exact sampled-data
-        positivity certificate (:func:`posc_env.control.policy.check_sampling_period`).
+        positivity certificate (:func:`posc_env.policies.reference.check_sampling_period`).
 
     Notes
     -----
@@ -48,14 +48,14 @@ class BatchedReferencePolicy:
         feedback: str | None = None,
         uncertified: str = "warn",
     ) -> None:
-        from ..control.policy import (
+        from posc_env.policies.reference import (
             FEEDBACKS,
             check_sampling_period,
             observer_for,
             resolve_design,
         )
-        from ..engine import block_diag
-        from ..validation import check_choice
+        from posc_env.sim.engine import block_diag
+        from posc_env.validation import check_choice
 
         if not isinstance(venv, VectorPositiveConsensusEnv):
             raise ValidationError(

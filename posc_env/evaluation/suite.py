@@ -1,6 +1,6 @@
 """The task suite ``posc-suite-v0``: named tasks and reference-normalised scores.
 
-A *task* is a registered env config (:mod:`posc_env.configs`, named ``"suite-v0/<task>"``) plus
+A *task* is a registered env config (:mod:`posc_env.envs.configs`, named ``"suite-v0/<task>"``) plus
 what the config cannot say: the plants of each episode (nominal, or perturbed per episode), the
 seeds and the number of episodes. ``python -m baselines.compare --suite`` evaluates every policy
 on every task (:mod:`baselines.suite`).
@@ -16,7 +16,7 @@ task                       what is hard
 ``paper-uncertain-30``     the same at ±30 % (some perturbed plants are open-loop unstable)
 ``paper-terminate``        ``positivity="terminate"``: a violation ends the episode
 ``paper-worst-case``       :data:`WORST_CASE_DISTURBANCE`, the worst case found by
-                           :func:`posc_env.worst_case.worst_case_gain`
+                           :func:`posc_env.evaluation.worst_case.worst_case_gain`
 ``random-32``              32 random heterogeneous multi-input agents (``"random-32"``)
 ``random-128``             128 of them (``"random-128"``)
 =========================  ==================================================================
@@ -55,15 +55,16 @@ from typing import Any
 
 import numpy as np
 
-from . import configs
-from .errors import ValidationError
+from posc_env.envs import configs
+from posc_env.errors import ValidationError
 
 #: The suite's versioned name; a change in any task's meaning gets a new version.
 SUITE = "posc-suite-v0"
 #: Prefix of the suite's env config names (``"suite-v0/paper-d0"``).
 PREFIX = "suite-v0/"
 
-#: The worst-case disturbance: the shape :func:`posc_env.worst_case.worst_case_gain` finds for
+#: The worst-case disturbance: the shape :func:`posc_env.evaluation.worst_case.worst_case_gain`
+# finds for
 #: the anchor reference controller on ``bench-v0`` (state feedback, sampled design, seed 0,
 #: default search: one pulse of width 6.4 s, empirical gain 0.81 against 0.80 for a step and
 #: for ``|sin(w t)|``), at the height that gives it the energy ``∫ d^2 dt`` of the paper's
@@ -130,7 +131,7 @@ class Task:
         ``perturb(nominal, rel, seed=seed)`` on the uncertain tasks."""
         if self.rel == 0.0:
             return nominal
-        from .scenarios import perturb
+        from posc_env.scenarios import perturb
 
         return perturb(nominal, self.rel, seed=seed)
 

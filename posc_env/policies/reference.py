@@ -1,4 +1,5 @@
-"""The paper's distributed controller as a policy of :class:`~posc_env.env.PositiveConsensusEnv`.
+"""The paper's distributed controller as a policy of
+:class:`~posc_env.envs.parallel.PositiveConsensusEnv`.
 
 State feedback (eq. ``con-obs-1``)::
 
@@ -26,10 +27,10 @@ from typing import Any
 
 import numpy as np
 
-from ..engine import block_diag
-from ..errors import ValidationError
-from ..validation import Array, check_choice
-from .gains import Design
+from posc_env.control.gains import Design
+from posc_env.errors import ValidationError
+from posc_env.sim.engine import block_diag
+from posc_env.validation import Array, check_choice
 
 FEEDBACKS = ("output", "state")
 GAIN_SOURCES = ("designed", "paper")
@@ -53,8 +54,8 @@ def resolve_design(scenario: Any, gains: Any, feedback: str | None) -> Design:
     elif isinstance(gains, str):
         check_choice(gains, "gains", GAIN_SOURCES)
         fb = "output" if feedback is None else check_choice(feedback, "feedback", FEEDBACKS)
-        from . import design as _design
-        from . import paper_design as _paper_design
+        from posc_env.control import design as _design
+        from posc_env.control import paper_design as _paper_design
 
         design = (
             _design(scenario, feedback=fb)
@@ -125,7 +126,12 @@ def check_sampling_period(
     """
     import gymnasium
 
-    from .sampled import _negative, most_negative_entry, sampled_certificate, step_matrix
+    from posc_env.control.sampled import (
+        _negative,
+        most_negative_entry,
+        sampled_certificate,
+        step_matrix,
+    )
 
     action = check_choice(uncertified, "uncertified", UNCERTIFIED)
     h = float(dt)
@@ -171,7 +177,7 @@ def observer_for(design: Design, agent: Any, K3: Any, dt: float) -> tuple[Array,
     Continuous-time gains: :func:`observer_matrices` (exact ZOH of the paper's observer); a
     sampled design: the discrete observer ``(Ad - K3 C, [Bd, K3])`` it was designed with.
     """
-    from .sampled import observer_step
+    from posc_env.control.sampled import observer_step
 
     if design.info.get("discretisation") == "sampled":
         Phi, Gu, Gy = observer_step(agent, K3, dt, "discrete")
@@ -189,7 +195,7 @@ def observer_matrices(A: Array, B: Array, C: Array, K3: Array, h: float) -> tupl
     Gamma : (n, m + l) ndarray
         ``∫_0^h e^{(A - K3 C) s} ds [B, K3]``.
     """
-    from .sampled import zoh_observer
+    from posc_env.control.sampled import zoh_observer
 
     return zoh_observer(A, B, C, K3, h)
 
@@ -387,7 +393,7 @@ class ReferencePolicy:
 
 def _check_model(actual: Any, model: Any) -> Any:
     """``model`` is a Scenario whose agents match ``actual``'s names and sizes."""
-    from ..scenario import Scenario
+    from posc_env.model.scenario import Scenario
 
     if not isinstance(model, Scenario):
         raise ValidationError(f"model must be a Scenario; found {type(model).__name__}")

@@ -15,7 +15,8 @@ unstable agent over a long step) raise :class:`~posc_env.errors.DiscretisationEr
 agent (the ``where`` argument of every function here) and the period ``h``, instead of
 stepping into NaN.
 
-The disturbance integral is exact for the closed forms of :mod:`posc_env.disturbance`: on a piece
+The disturbance integral is exact for the closed forms of :mod:`posc_env.model.disturbance`: on a
+piece
 where ``d(t + s) = alpha + beta sin(w (t+s)) + gamma cos(w (t+s))``, the integral is
 ``J0 alpha + (sin(wt) Jc + cos(wt) Js) beta + (cos(wt) Jc - sin(wt) Js) gamma`` with
 
@@ -33,8 +34,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import expm
 
-from .errors import DiscretisationError
-from .validation import Array
+from posc_env.errors import DiscretisationError
+from posc_env.validation import Array
 
 __all__ = [
     "DiscretisationError",

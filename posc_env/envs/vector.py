@@ -51,10 +51,11 @@ last observation and infos are in ``infos["final_obs"]`` (E, N, obs_dim) and
 appear only on steps where some copy finished. The new episode continues the copy's own random
 stream, as ``parallel_env.reset()`` without a seed does.
 
-Beside it: :class:`~posc_env.vector.policy.BatchedReferencePolicy` (the paper's controller on
-these arrays) and :func:`~posc_env.vector.sb3.sb3_vec_env`, a stable-baselines3 ``VecEnv`` over
+Beside it: :class:`~posc_env.policies.batched_reference.BatchedReferencePolicy` (the paper's
+controller on
+these arrays) and :func:`~posc_env.rl.vecenv.sb3_vec_env`, a stable-baselines3 ``VecEnv`` over
 all ``E * N`` agents for parameter-shared training (the observation convention of
-:mod:`posc_env.sb3`).
+:mod:`posc_env.rl.sb3`).
 """
 
 from __future__ import annotations
@@ -64,10 +65,10 @@ from typing import Any
 import gymnasium
 import numpy as np
 
-from ..env import PositiveConsensusEnv
-from ..errors import ValidationError
-from ..sim import Simulator, make_config
-from ..validation import Array, check_integer
+from posc_env.envs.parallel import PositiveConsensusEnv
+from posc_env.errors import ValidationError
+from posc_env.sim import Simulator, make_config
+from posc_env.validation import Array, check_integer
 
 __all__ = ["VectorPositiveConsensusEnv", "vector_env"]
 
@@ -81,7 +82,8 @@ def vector_env(num_envs: int, **kwargs: Any) -> VectorPositiveConsensusEnv:
 
 
 class VectorPositiveConsensusEnv(Simulator):
-    """``num_envs`` copies of :class:`~posc_env.env.PositiveConsensusEnv` as batched arrays.
+    """``num_envs`` copies of :class:`~posc_env.envs.parallel.PositiveConsensusEnv` as batched
+    arrays.
 
     Parameters
     ----------

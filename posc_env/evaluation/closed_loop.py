@@ -14,9 +14,10 @@ integrates it piece by piece between switching instants and disturbance breakpoi
 of ``|sin|``), so every piece has a smooth right-hand side. The pattern ``y0(t) = C0 e^{A0 t}
 x00`` with ``x00`` the mean of the ``w_i(0)`` is evaluated in closed form.
 
-This is the reference against which the sampled env (:mod:`posc_env.env`) with the
-:class:`~posc_env.control.policy.ReferencePolicy` converges as ``dt -> 0``. Results come as a
-:class:`~posc_env.rollout.Rollout`, so :mod:`posc_env.metrics` scores them alike.
+This is the reference against which the sampled env (:mod:`posc_env.envs.parallel`) with the
+:class:`~posc_env.policies.reference.ReferencePolicy` converges as ``dt -> 0``. Results come as a
+:class:`~posc_env.evaluation.rollout.Rollout`, so :mod:`posc_env.evaluation.metrics` scores them
+alike.
 """
 
 from __future__ import annotations
@@ -29,15 +30,15 @@ import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.linalg import expm
 
-from .control.gains import Design
-from .control.policy import FEEDBACKS, check_design
-from .disturbance import Disturbance, make_disturbance
-from .engine import block_diag
-from .errors import ValidationError
-from .rollout import Rollout
-from .scenario import Scenario, _initial_w
-from .topology import TIME_TOL, Schedule
-from .validation import Array, as_vector, check_choice, check_nonnegative
+from posc_env.control.gains import Design
+from posc_env.errors import ValidationError
+from posc_env.evaluation.rollout import Rollout
+from posc_env.model.disturbance import Disturbance, make_disturbance
+from posc_env.model.scenario import Scenario, _initial_w
+from posc_env.model.topology import TIME_TOL, Schedule
+from posc_env.policies.reference import FEEDBACKS, check_design
+from posc_env.sim.engine import block_diag
+from posc_env.validation import Array, as_vector, check_choice, check_nonnegative
 
 #: Default relative and absolute tolerances of the ODE solver.
 RTOL = 1e-10
