@@ -68,6 +68,7 @@ def test_native_env_passes_check_env_specs(num_envs):
     assert td.batch_size == torch.Size([num_envs, 7])
     assert td["type1", "observation"].shape == (num_envs, 7, 3, 8)
     assert td["next", "type3", "reward"].shape == (num_envs, 7, 3, 1)
+    assert td["state"].shape == (num_envs, 7, posc_env.parallel_env().state_space.shape[0])
     done = td["next", "done"][0, :, 0].tolist()
     assert done == [False, False, True, False, False, True, False]
     assert env.device == torch.device("cpu")
@@ -99,6 +100,7 @@ def test_native_env_copy_matches_parallel_env(kwargs):
         for g, agents in env.group_map.items():
             want = np.stack([obs[k] for k in agents])
             np.testing.assert_allclose(td[g, "observation"][0].numpy(), want, rtol=1e-5, atol=1e-5)
+        np.testing.assert_allclose(td["state"][0].numpy(), pz.state(), rtol=1e-5, atol=1e-5)
         actions = {a: v.astype(np.float32) for a, v in actions.items()}
         obs, rewards, terms, truncs, infos = pz.step(actions)
         td, td_next = env.step_and_maybe_reset(td)
@@ -118,6 +120,8 @@ def test_native_env_copy_matches_parallel_env(kwargs):
                 rtol=1e-5,
                 atol=1e-5,
             )
+        # the global state (MAPPO's critic input), also at the last step of an episode
+        np.testing.assert_allclose(nxt["state"][0].numpy(), pz.state(), rtol=1e-5, atol=1e-5)
         assert bool(nxt["terminated"][0]) == any(terms.values())
         assert bool(nxt["truncated"][0]) == any(truncs.values())
         if not pz.agents:

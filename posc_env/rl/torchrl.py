@@ -26,6 +26,8 @@ key                                shape                notes
 ``(g, "info", "e")``               (E, n_g, l) f32      consensus error ``y_i - y0``
 ``(g, "info",                      (E, n_g, 1) f32      ``v_i``, the most negative state entry
 "positivity_violation")``
+``"state"``                        (E, S) f32           the ParallelEnv's ``state()`` of each copy
+                                                        (for centralised critics, e.g. MAPPO's)
 =================================  ===================  ==========================================
 
 Groups are named ``type1``, ``type2``, ... in the order of ``scenario.agent_types()``.
@@ -124,7 +126,9 @@ class PoscTorchRLEnv(EnvBase):
     def __init__(self, num_envs: int = 1, *, device: Any = None, **kwargs: Any) -> None:
         from posc_env.envs.vector import vector_env
 
-        venv = vector_env(num_envs, **kwargs)
+        # "full" infos carry the true states, of which "state" is made (the TorchRL keys are the
+        # same for any ``infos``).
+        venv = vector_env(num_envs, **{**kwargs, "infos": "full"})
         super().__init__(device=device, batch_size=torch.Size([venv.num_envs]))
         self.vector_env = venv
         self.num_envs = E = venv.num_envs
@@ -176,6 +180,11 @@ class PoscTorchRLEnv(EnvBase):
                 },
                 shape=(E, n),
             )
+        self._w_parts = [  # each agent's generator state w_i in its observation (if any)
+            venv.observation_layout(a).get("w") for a in venv.possible_agents
+        ]
+        S = int(base.state_space.shape[0])
+        obs_spec["state"] = Unbounded((E, S), dtype=torch.float32, device=self.device)
         self.full_observation_spec = Composite(obs_spec, shape=(E,), device=self.device)
         self.full_action_spec = Composite(act_spec, shape=(E,), device=self.device)
         self.full_reward_spec = Composite(rew_spec, shape=(E,), device=self.device)
@@ -224,7 +233,14 @@ class PoscTorchRLEnv(EnvBase):
                 for key in ("done", "terminated", "truncated"):
                     group[key] = out[key].unsqueeze(1).expand(E, n, 1).clone()
             out[g] = TensorDict(group, batch_size=(E, n))
+        out["state"] = self._to_tensor(self._state(obs, infos))
         return TensorDict(out, batch_size=(E,), device=self.device)
+
+    def _state(self, obs: np.ndarray, infos: dict[str, Any]) -> np.ndarray:
+        """``[x_1..x_N, w_1..w_N, y0, t]`` of every copy (``parallel_env().state()``)."""
+        w = [obs[:, i, part] for i, part in enumerate(self._w_parts) if part is not None]
+        parts = [infos["x"], *w, infos["y0"], infos["t"][:, None]]
+        return np.concatenate(parts, axis=1).astype(obs.dtype)
 
     # --- EnvBase ----------------------------------------------------------------------------------
 
@@ -273,7 +289,7 @@ class PoscTorchRLEnv(EnvBase):
             infos = {
                 key: np.where(ended.reshape(-1, *[1] * (final[key].ndim - 1)), final[key], v)
                 for key, v in infos.items()
-                if key in ("e", "positivity_violation")
+                if key in ("e", "positivity_violation", "x", "y0", "t")
             }
         return self._output(obs, infos, rewards, term, trunc)
 
