@@ -73,6 +73,10 @@ def use_vector_env(args: Any) -> bool:
         raise ValidationError(
             f"vector_env must be 'auto', 'true' or 'false'; found {args.vector_env!r}"
         )
+    if getattr(args, "residual", False):  # the residual wrapper acts on ParallelEnvs
+        if value == "true":
+            raise ValidationError("residual: --vector-env true is not supported; use false/auto")
+        return False
     return value == "true" or (value == "auto" and args.n_envs >= VECTOR_FROM)
 
 
@@ -109,6 +113,11 @@ def make_vec_env(args: Any, kwargs: dict[str, Any] | None = None) -> Any:
         )
     else:
         envs = [posc_env.parallel_env(disturbance=d, **kwargs) for d in dists]
+        if getattr(args, "residual", False):  # corrections to the certified reference
+            from posc_env.rl.residual import ResidualEnv, reference_design
+
+            design = reference_design(envs[0])
+            envs = [ResidualEnv(e, design) for e in envs]
         venv = SharedPolicyVecEnv(envs, **scale)
     venv.seed(args.seed)
     if args.normalize:
@@ -390,6 +399,12 @@ def train(
         The command line, for the provenance.
     """
     check_mode(args.mode)
+    key = algo
+    if getattr(args, "residual", False):  # the policy's action is the scaled correction
+        if args.mode != "shared":
+            raise ValidationError("residual: only --mode shared is supported")
+        args = dataclasses.replace(args, action_scale=args.residual_scale)
+        key = "residual"
     kwargs = resolved_env(args)
     seed_everything(args.seed, args.threads)
     run = run_name(args, algo)
@@ -415,5 +430,5 @@ def train(
         f"{algo} seed {args.seed}: {config['total_timesteps']} agent-steps in {wall:.1f} s "
         f"({config['fps']:.0f} steps/s) -> {save_dir}"
     )
-    print(where_note(algo, args.seed, save_dir))
+    print(where_note(key, args.seed, save_dir))
     return config

@@ -4,6 +4,7 @@
     python -m train.ppo --seed 0 --save-dir checkpoints/ppo_s0  # replace a shipped checkpoint
     python -m train.ppo --scenario my.yaml              # your own scenario file
     python -m train.ppo --mode independent              # one learner per agent (train.common)
+    python -m train.ppo --residual --save-dir checkpoints/residual_s0  # residual RL
 
 Every agent of every env copy is one slot of :class:`posc_env.rl.sb3.SharedPolicyVecEnv`; one
 network (with a one-hot agent id in its input) acts for all of them. Writes TensorBoard logs to
@@ -57,6 +58,13 @@ class Args:
     common.VECTOR_FROM = 8 copies on, where python -m posc_env.bench measures it faster)"""
     action_scale: float = common.ACTION_SCALE
     """input magnitude that the action 1.0 stands for (u_i = action_scale * a_i)"""
+    residual: bool = False
+    """residual RL: the action is a correction to the certified reference controller (state
+    feedback, sampled design), u_i = shield(u_ref,i + residual_scale * a_i) (posc_env.rl.residual;
+    the benchmark loads checkpoints/residual_s<seed>)"""
+    residual_scale: float = 2.0
+    """with --residual: input magnitude that the correction 1.0 stands for (replaces
+    action_scale; 2 = 10 % of action_scale, the reference's largest input is 14.1)"""
     normalize: bool = True
     """VecNormalize the observations (statistics saved with the checkpoint)"""
     norm_reward: bool = True

@@ -1,0 +1,192 @@
+"""Residual RL on the certified controller: a learned correction added to the reference input.
+
+The applied input of agent i is the shield's projection of
+
+    u_i = u_ref,i(obs) + residual_scale * a_i,
+
+where ``u_ref`` is :class:`~posc_env.policies.reference.ReferencePolicy` with state feedback and
+the sampled design ``design(scenario, "state", dt=env.dt)`` (positive by certificate at the
+env's dt; :mod:`posc_env.control.sampled`), ``a_i`` the learner's action in [-1, 1] and the
+projection :class:`~posc_env.safety.PositivityShield` (the closest input in the box that keeps
+the next sampled state nonnegative for every nonnegative disturbance). A learner that outputs 0
+is the reference controller.
+
+- :class:`ResidualController` -- ``(observations, corrections) -> shielded inputs``;
+- :class:`ResidualEnv` -- the ParallelEnv wrapper the learner trains on (its actions are the
+  corrections; ``python -m train.ppo --residual``);
+- :class:`ResidualPolicy` and :func:`load_residual` -- a trained correction as a dict-API policy
+  (reference + correction + shield), from a checkpoint folder.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from pettingzoo.utils.wrappers import BaseParallelWrapper
+
+from posc_env.errors import ValidationError
+from posc_env.rl.sb3 import _check_env
+from posc_env.safety import PositivityShield
+from posc_env.validation import Array
+
+__all__ = ["ResidualController", "ResidualEnv", "ResidualPolicy", "load_residual"]
+
+
+def reference_design(env: Any) -> Any:
+    """``design(env.scenario, feedback="state", dt=env.dt)``: the certified sampled design."""
+    from posc_env.control import design
+
+    return design(env.unwrapped.scenario, feedback="state", dt=env.unwrapped.dt)
+
+
+class ResidualController:
+    """Reference input plus correction, behind the positivity shield, for one env.
+
+    Parameters
+    ----------
+    env : ParallelEnv of posc_env
+        The env acted in (bare or wrapped); state observations, ``reference="generator"``.
+    design : Design, optional
+        The reference gains (default :func:`reference_design`, computed here).
+    """
+
+    def __init__(self, env: Any, design: Any = None) -> None:
+        from posc_env.policies.reference import ReferencePolicy
+
+        self.env = _check_env(env, "ResidualController")
+        base = env.unwrapped
+        self.reference = ReferencePolicy(
+            base, gains=design if design is not None else reference_design(base), feedback="state"
+        )
+        self.shield = PositivityShield(base.engine, base.dt, base.action_bound)
+        self._start = base.engine.u_start
+        self.agents = list(base.possible_agents)
+
+    def reset(self) -> None:
+        self.reference.reset()
+
+    def __call__(self, observations: dict[str, Any], corrections: dict[str, Any]) -> dict:
+        """The shielded inputs ``proj(u_ref(observations) + corrections)``, by agent."""
+        base = self.env.unwrapped
+        u_ref = self.reference(observations)
+        u = np.concatenate(
+            [np.asarray(u_ref[a], float) + np.asarray(corrections[a], float) for a in self.agents]
+        )
+        x = np.concatenate([base.agent_state(a) for a in self.agents])
+        safe = self.shield.project(x.reshape(-1, 1), u.reshape(-1, 1)).u[:, 0]
+        s = self._start
+        return {a: safe[s[i] : s[i + 1]] for i, a in enumerate(self.agents)}
+
+
+class ResidualEnv(BaseParallelWrapper):
+    """A ParallelEnv whose actions are corrections to the reference input (module docstring).
+
+    Parameters
+    ----------
+    env : ParallelEnv of posc_env
+    design : Design, optional
+        Reference gains (default: designed here; pass one to share it across env copies).
+
+    Notes
+    -----
+    The action space is the env's; the learner's scaling (``SharedPolicyVecEnv``'s
+    ``action_scale``) is the residual scale. ``infos[a]["reference_action"]`` is the reference
+    part and ``infos[a]["applied_action"]`` the shielded sum of the step.
+    """
+
+    def __init__(self, env: Any, design: Any = None) -> None:
+        super().__init__(_check_env(env, "ResidualEnv"))
+        self.controller = ResidualController(env, design)
+        self._obs: dict[str, Array] | None = None
+
+    @property
+    def agents(self) -> list[str]:  # type: ignore[override]
+        return self.env.agents
+
+    @property
+    def possible_agents(self) -> list[str]:  # type: ignore[override]
+        return self.env.possible_agents
+
+    def reset(self, seed: int | None = None, options: dict[str, Any] | None = None) -> Any:
+        obs, infos = self.env.reset(seed=seed, options=options)
+        self.controller.reset()
+        self._obs = obs
+        return obs, infos
+
+    def step(self, actions: dict[str, Any]) -> Any:
+        if self._obs is None or not self.env.agents:
+            return self.env.step(actions)  # the env's own "reset first" / "finished" error
+        missing = [a for a in self.agents if a not in actions]
+        if missing:
+            raise ValidationError(f"ResidualEnv: no action for agent(s) {missing}")
+        ref = self.controller.reference(self._obs)
+        applied = self.controller(self._obs, actions)
+        obs, rewards, terms, truncs, infos = self.env.step(applied)
+        for a in infos:
+            infos[a].update(reference_action=ref[a], applied_action=applied[a])
+        self._obs = obs
+        return obs, rewards, terms, truncs, infos
+
+
+class ResidualPolicy:
+    """A trained correction on top of the reference, behind the shield, as a dict-API policy.
+
+    Parameters
+    ----------
+    residual : policy
+        The correction's dict-API policy (a :class:`~posc_env.rl.sb3.SharedPolicy` whose action
+        scale is the residual scale).
+    controller : ResidualController
+        Built on the env the policy acts in (the shield reads its true state).
+    """
+
+    def __init__(self, residual: Any, controller: ResidualController) -> None:
+        self.residual = residual
+        self.controller = controller
+
+    def reset(self) -> None:
+        self.controller.reset()
+
+    def predict(
+        self,
+        observation: dict[str, Any],
+        state: Any = None,
+        episode_start: Any = None,
+        deterministic: bool = False,
+    ) -> tuple[dict[str, Array], Any]:
+        corr, _ = self.residual.predict(observation, deterministic=deterministic)
+        return self.controller(observation, corr), None
+
+
+def load_residual(path: str | Path, env: Any = None) -> ResidualPolicy:
+    """The policy of a ``python -m train.ppo --residual`` checkpoint: the reference (its
+    certified sampled design, rebuilt on ``env``), plus the loaded correction, behind the shield.
+
+    Parameters
+    ----------
+    path : str or Path
+        The checkpoint folder.
+    env : ParallelEnv of posc_env, optional
+        The env to act in (default: one built from the checkpoint's env config).
+
+    Raises
+    ------
+    ValidationError
+        If the checkpoint was not trained with ``--residual``, and for every defect
+        :func:`~posc_env.rl.sb3.load_checkpoint` finds.
+    """
+    from posc_env.rl.sb3 import _config, load_checkpoint
+
+    cfg, cfg_file = _config(Path(path))
+    if not cfg.get("args", {}).get("residual", False):
+        raise ValidationError(
+            f"{cfg_file}: not a residual checkpoint (args.residual is not true); load it with "
+            "posc_env.rl.sb3.load_checkpoint"
+        )
+    if env is None:
+        import posc_env
+
+        env = posc_env.parallel_env(**cfg["env"])
+    return ResidualPolicy(load_checkpoint(path, env), ResidualController(env))
