@@ -95,7 +95,7 @@ def test_args_parsing_and_errors(tmp_path):
 
 @pytest.mark.parametrize("algo", ["ppo", "sac"])
 def test_vector_env_adapter(algo, tmp_path):
-    """--vector-env true trains through posc_env.rl.vecenv.sb3_vec_env; the checkpoint works
+    """--vector-env true trains on vector_env copies (batched); the checkpoint works
     alike."""
     cfg, folder = train(algo, tmp_path, "--vector-env", "true", "--n-envs", "4")
     assert cfg["args"]["vector_env"] == "true" and cfg["vector_env_used"] is True
@@ -107,20 +107,21 @@ def test_vector_env_adapter(algo, tmp_path):
 def test_vector_env_auto_picks_the_batched_adapter_from_8_copies():
     from stable_baselines3.common.vec_env import VecNormalize
 
-    from posc_env.rl.sb3 import SharedPolicyVecEnv
-    from posc_env.rl.vecenv import VectorSharedVecEnv
+    from posc_env.envs.vector import VectorPositiveConsensusEnv
+    from posc_env.rl.sb3 import ParallelCopy, SharedPolicyVecEnv
 
     def adapter(**kw):
         args = common.parse_args(ppo.Args, [f"--{k.replace('_', '-')}={v}" for k, v in kw.items()])
         venv = common.make_vec_env(args)
         inner = venv.venv if isinstance(venv, VecNormalize) else venv
         venv.close()
-        return type(inner)
+        assert isinstance(inner, SharedPolicyVecEnv)  # the one SB3 VecEnv
+        return type(inner.copies[0])
 
-    assert adapter(n_envs=2) is SharedPolicyVecEnv  # the shipped checkpoints' setting
-    assert adapter(n_envs=8) is VectorSharedVecEnv
-    assert adapter(n_envs=8, vector_env="false") is SharedPolicyVecEnv
-    assert adapter(n_envs=2, vector_env="true") is VectorSharedVecEnv
+    assert adapter(n_envs=2) is ParallelCopy  # the shipped checkpoints' setting
+    assert adapter(n_envs=8) is VectorPositiveConsensusEnv
+    assert adapter(n_envs=8, vector_env="false") is ParallelCopy
+    assert adapter(n_envs=2, vector_env="true") is VectorPositiveConsensusEnv
     with pytest.raises(ValidationError, match=r"vector_env must be 'auto', 'true' or 'false'"):
         adapter(n_envs=2, vector_env="sometimes")
 
@@ -179,3 +180,21 @@ def test_scenario_file(tmp_path):
     with pytest.raises(ValidationError, match=r"scenario file .*nothing.yaml.* not found"):
         ppo.main(["--scenario", str(tmp_path / "nothing.yaml"), "--save-dir", str(tmp_path / "x")])
     assert not (tmp_path / "x").exists()
+
+
+def test_linear_lr_schedule_saves_a_plain_rate_and_loads(tmp_path):
+    cfg, folder = train("ppo", tmp_path, "--lr-schedule", "linear", "--learning-rate", "1e-3")
+    assert cfg["args"]["lr_schedule"] == "linear"
+    env = posc_env.parallel_env(**cfg["env"])
+    assert isinstance(load_checkpoint(folder, env), SharedPolicy)
+    args = ppo.Args(lr_schedule="linear", learning_rate=1e-3)
+    assert common.learning_rate(args)(0.25) == pytest.approx(2.5e-4)
+    with pytest.raises(ValidationError, match="lr_schedule must be one of 'constant', 'linear'"):
+        common.learning_rate(ppo.Args(lr_schedule="cosine"))
+
+
+def test_sac_with_gsde_saves_and_loads(tmp_path):
+    cfg, folder = train("sac", tmp_path, "--use-sde", "true")
+    assert cfg["args"]["use_sde"] is True
+    pol = load_checkpoint(folder, posc_env.parallel_env(**cfg["env"]))
+    assert pol.model.use_sde

@@ -339,7 +339,7 @@ def write_trials_csv(study: Any, path: Path, names: list[str]) -> None:
             ua = t.user_attrs
             by = ua.get("ise_by_disturbance", {})
             w.writerow(
-                [t.number, t.state.name, "" if t.value is None else f"{t.value:.6g}"]
+                [t.number, t.state.name, "" if t.value is None else repr(t.value)]
                 + [t.params.get(n, "") for n in names]
                 + [ua.get("agent_steps", ""), ua.get("wall_s", "")]
                 + [by.get("none", ""), by.get("abs_sin", "")]
@@ -412,13 +412,18 @@ def study_record(study: Any, args: Args, budget: tuple[int, int], wall: float, a
     }
 
 
+def out_dir(args: Args) -> Path:
+    """``--out``, else ``runs/tune-<algo>`` (untracked)."""
+    return Path(args.out or f"runs/tune-{args.algo}")
+
+
 def tune(args: Args, argv: list[str] | None = None) -> dict[str, Any]:
     """Run the study and write its files; returns study.json's content."""
     import optuna
 
     trials, steps = BUDGET[check_choice(args.algo, "algo", ALGOS)]
     budget = (args.n_trials or trials, args.trial_timesteps or steps)
-    out = Path(args.out or f"runs/tune-{args.algo}")
+    out = out_dir(args)
     out.mkdir(parents=True, exist_ok=True)
     env = common.resolved_env(script(args.algo).Args())
     optuna.logging.set_verbosity(optuna.logging.WARNING)

@@ -160,7 +160,7 @@ class ResidualPolicy:
         return self.controller(observation, corr), None
 
 
-def load_residual(path: str | Path, env: Any = None) -> ResidualPolicy:
+def load_residual(path: str | Path, env: Any) -> ResidualPolicy:
     """The policy of a ``python -m train.ppo --residual`` checkpoint: the reference (its
     certified sampled design, rebuilt on ``env``), plus the loaded correction, behind the shield.
 
@@ -168,8 +168,8 @@ def load_residual(path: str | Path, env: Any = None) -> ResidualPolicy:
     ----------
     path : str or Path
         The checkpoint folder.
-    env : ParallelEnv of posc_env, optional
-        The env to act in (default: one built from the checkpoint's env config).
+    env : ParallelEnv of posc_env
+        The env the policy acts in (required: the shield reads its true state).
 
     Raises
     ------
@@ -185,8 +185,4 @@ def load_residual(path: str | Path, env: Any = None) -> ResidualPolicy:
             f"{cfg_file}: not a residual checkpoint (args.residual is not true); load it with "
             "posc_env.rl.sb3.load_checkpoint"
         )
-    if env is None:
-        import posc_env
-
-        env = posc_env.parallel_env(**cfg["env"])
     return ResidualPolicy(load_checkpoint(path, env), ResidualController(env))

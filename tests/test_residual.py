@@ -1,0 +1,126 @@
+"""Residual RL (posc_env.rl.residual): reference + scaled correction, behind the shield."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+pytest.importorskip("cvxpy")
+
+import posc_env
+from posc_env.envs import configs
+from posc_env.errors import ValidationError
+from posc_env.policies.reference import ReferencePolicy
+from posc_env.rl.residual import (
+    ResidualController,
+    ResidualEnv,
+    ResidualPolicy,
+    load_residual,
+    reference_design,
+)
+from posc_env.rl.sb3 import SharedPolicy
+from train import ppo
+
+ENV = {**configs.get("bench-v0"), "max_cycles": 6}
+
+
+@pytest.fixture(scope="module")
+def design():
+    return reference_design(posc_env.parallel_env(**ENV))
+
+
+def stacked_state(env):
+    return np.concatenate([env.unwrapped.agent_state(a) for a in env.possible_agents])
+
+
+def test_step_applies_the_shielded_sum_of_reference_and_correction(design):
+    env = ResidualEnv(posc_env.parallel_env(**ENV), design)
+    ref = ReferencePolicy(posc_env.parallel_env(**ENV), gains=design, feedback="state")
+    obs, _ = env.reset(seed=1)
+    rng = np.random.default_rng(0)
+    for k in range(5):
+        corr = {a: rng.normal(0, 3.0, 1) for a in env.agents}
+        if k == 2:  # a correction that would drive the states negative: the shield lifts it
+            corr = {a: np.array([-500.0]) for a in env.agents}
+        x = stacked_state(env)
+        u_ref = ref(obs)
+        want = env.controller.shield.project(
+            x[:, None], np.concatenate([u_ref[a] + corr[a] for a in env.agents])[:, None]
+        ).u[:, 0]
+        obs, _, _, _, infos = env.step(corr)
+        got = np.concatenate([infos[a]["applied_action"] for a in env.agents])
+        np.testing.assert_array_equal(got, want)
+        for a in env.agents:
+            np.testing.assert_array_equal(infos[a]["reference_action"], u_ref[a])
+        assert stacked_state(env).min() >= 0.0
+        if k == 2:
+            assert not np.allclose(got, np.concatenate([u_ref[a] + corr[a] for a in env.agents]))
+
+
+def test_zero_correction_is_the_reference(design):
+    env = posc_env.parallel_env(**ENV)
+    zero = ResidualPolicy(_Fixed(0.0), ResidualController(env, design))
+    ref = ReferencePolicy(env, gains=design, feedback="state")
+    a = posc_env.rollout(env, zero, seed=3)
+    b = posc_env.rollout(env, ref, seed=3)
+    np.testing.assert_allclose(a.u, b.u, rtol=0, atol=1e-12)
+
+
+class _Fixed:
+    def __init__(self, value):
+        self.value = value
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=False):
+        return {a: np.array([self.value]) for a in observation}, None
+
+
+def train(tmp_path, *extra):
+    argv = [
+        "--residual", "--seed", "2", "--max-cycles", "6", "--total-timesteps", "64",
+        "--n-steps", "4", "--batch-size", "32", "--n-epochs", "1", "--tensorboard", "false",
+        "--progress-bar", "false", "--save-dir", str(tmp_path / "res"),
+        "--runs-dir", str(tmp_path / "runs"), *extra,
+    ]  # fmt: skip
+    return ppo.main(argv), tmp_path / "res"
+
+
+def test_checkpoint_round_trip_is_reference_plus_scaled_correction(tmp_path, design):
+    cfg, folder = train(tmp_path, "--residual-scale", "1.5")
+    assert cfg["args"]["residual"] and cfg["action_scale"] == 1.5
+    env = posc_env.parallel_env(**ENV)
+    pol = load_residual(folder, env)
+    assert isinstance(pol.residual, SharedPolicy) and pol.residual.action_scale == 1.5
+    obs, _ = env.reset(seed=4)
+    corr, _ = pol.residual.predict(obs, deterministic=True)
+    assert max(float(np.abs(c).max()) for c in corr.values()) <= 1.5
+    u_ref = ReferencePolicy(env, gains=design, feedback="state")(obs)
+    want = pol.controller.shield.project(
+        stacked_state(env)[:, None],
+        np.concatenate([u_ref[a] + corr[a] for a in env.agents])[:, None],
+    ).u[:, 0]
+    got, _ = pol.predict(obs, deterministic=True)
+    np.testing.assert_allclose(np.concatenate([got[a] for a in env.agents]), want, atol=1e-12)
+    r1 = posc_env.rollout(env, pol, seed=5)
+    r2 = posc_env.rollout(env, load_residual(folder, env), seed=5)
+    np.testing.assert_array_equal(r1.u, r2.u)
+    assert r1.x.min() >= 0.0
+
+
+def test_errors(tmp_path):
+    _, folder = train(tmp_path)
+    plain = tmp_path / "plain"
+    plain.mkdir()
+    saved = json.loads((folder / "config.json").read_text())
+    saved["args"]["residual"] = False
+    for f in folder.iterdir():
+        (plain / f.name).write_bytes(f.read_bytes())
+    (plain / "config.json").write_text(json.dumps(saved))
+    with pytest.raises(ValidationError, match="not a residual checkpoint"):
+        load_residual(plain, posc_env.parallel_env(**ENV))
+    with pytest.raises(ValidationError, match="only --mode shared"):
+        train(tmp_path, "--mode", "independent")
+    with pytest.raises(ValidationError, match="--vector-env true is not supported"):
+        train(tmp_path, "--vector-env", "true")
