@@ -1,0 +1,398 @@
+"""MAPPO and IPPO from TorchRL's multi-agent PPO pieces, and their checkpoint format.
+
+The networks follow TorchRL's MARL tutorial (``tutorials/sphinx-tutorials/multiagent_ppo.py``):
+per agent group of :class:`~posc_env.rl.torchrl.PoscTorchRLEnv` (one group per agent type), a
+:class:`torchrl.modules.MultiAgentMLP` policy with parameters shared inside the group, a
+:class:`~torchrl.modules.TanhNormal` in ``[-action_scale, action_scale]`` and a
+:class:`~torchrl.objectives.ClipPPOLoss` with GAE (``train.mappo`` trains them). The critic:
+
+- ``"central"`` (MAPPO): the env's global state ``state()`` together with the agent's own
+  observation (the agent-specific global state of MAPPO's paper), so the agents of a group,
+  who share the critic's parameters, still get values of their own rewards;
+- ``"local"`` (IPPO): the agent's own observation only, like the policy.
+
+Observations (and the state) are standardised by fixed statistics measured on the first
+rollout (buffers of the networks, saved with them).
+
+A checkpoint folder holds ``config.json`` (the command, the commit, the env, the layout, the
+hyper-parameters, the agent-steps and wall time, as the SB3 checkpoints) and ``weights.npz``
+(every tensor of the networks, read back with ``allow_pickle=False``); config.json records the
+SHA-256 of ``weights.npz``, which :func:`load_checkpoint` checks. Nothing is unpickled.
+"""
+
+from __future__ import annotations
+
+import json
+import zipfile
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from posc_env.errors import ValidationError
+from posc_env.rl.sb3 import _check_file, _read_json, check_action_scale, file_sha256
+from posc_env.rl.torchrl import group_map
+from posc_env.validation import Array, check_positive_scalar
+
+try:
+    import torch
+    from tensordict import TensorDict
+    from tensordict.nn import NormalParamExtractor, TensorDictModule, TensorDictSequential
+    from torch import nn
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+    from torchrl.modules import MultiAgentMLP, ProbabilisticActor, TanhNormal
+except ImportError as exc:  # pragma: no cover - exercised without the extra only
+    raise ImportError("posc_env.rl.marl needs TorchRL: pip install 'posc_env[marl]'") from exc
+
+__all__ = [
+    "CRITICS",
+    "MarlLayout",
+    "MarlPolicy",
+    "load_checkpoint",
+    "make_networks",
+    "save_checkpoint",
+    "set_statistics",
+]
+
+#: The critics: MAPPO's (global state and own observation) and IPPO's (own observation).
+CRITICS = {"central": "mappo", "local": "ippo"}
+WEIGHTS_FILE = "weights.npz"
+ALGOS = tuple(CRITICS.values())
+
+
+@dataclass(frozen=True)
+class MarlLayout:
+    """The groups the networks are built for: ``(name, agents, obs_dim, act_dim)`` each, and
+    the size of the global state."""
+
+    groups: tuple[tuple[str, tuple[str, ...], int, int], ...]
+    state_dim: int
+
+    @classmethod
+    def from_env(cls, env: Any) -> MarlLayout:
+        """From a ParallelEnv or a :class:`~posc_env.rl.torchrl.PoscTorchRLEnv`."""
+        pz = env.vector_env.env if hasattr(env, "vector_env") else env.unwrapped
+        groups = tuple(
+            (
+                g,
+                tuple(agents),
+                int(pz.observation_space(agents[0]).shape[0]),
+                int(pz.action_space(agents[0]).shape[0]),
+            )
+            for g, agents in group_map(pz).items()
+        )
+        return cls(groups, int(pz.state_space.shape[0]))
+
+    def record(self) -> dict[str, Any]:
+        """As config.json stores it."""
+        return {
+            "groups": {
+                g: {"agents": list(a), "obs_dim": d, "act_dim": m} for g, a, d, m in self.groups
+            },
+            "state_dim": self.state_dim,
+        }
+
+
+class Standardize(nn.Module):
+    """``clip((x - loc) / scale, -10, 10)`` with fixed statistics (buffers) of the input
+    ``source`` (``"observation"`` or ``"state"``)."""
+
+    def __init__(self, dim: int, source: str = "observation") -> None:
+        super().__init__()
+        self.source = source
+        self.register_buffer("loc", torch.zeros(dim))
+        self.register_buffer("scale", torch.ones(dim))
+
+    def set_stats(self, x: torch.Tensor) -> None:
+        """Mean and std over every axis but the last (std below 1e-6 counts as 1)."""
+        x = x.reshape(-1, x.shape[-1]).double()
+        std = x.std(0)
+        self.loc.copy_(x.mean(0).float())
+        self.scale.copy_(torch.where(std > 1e-6, std, torch.ones_like(std)).float())
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return ((x - self.loc) / self.scale).clamp(-10.0, 10.0)
+
+
+class CentralCriticInput(nn.Module):
+    """MAPPO's critic: the standardised global state, repeated for the group's n agents, beside
+    each agent's standardised observation, into a :class:`MultiAgentMLP`."""
+
+    def __init__(self, state_dim: int, obs_dim: int, n: int, width: int) -> None:
+        super().__init__()
+        self.n = n
+        self.state_norm = Standardize(state_dim, "state")
+        self.obs_norm = Standardize(obs_dim)
+        self.mlp = MultiAgentMLP(
+            state_dim + obs_dim,
+            1,
+            n,
+            centralized=False,
+            share_params=True,
+            depth=2,
+            num_cells=width,
+            activation_class=nn.Tanh,
+        )
+
+    def forward(self, state: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
+        s = self.state_norm(state).unsqueeze(-2).expand(*obs.shape[:-1], state.shape[-1])
+        return self.mlp(torch.cat([s, self.obs_norm(obs)], -1))
+
+
+def make_networks(
+    layout: MarlLayout,
+    critic: str = "central",
+    width: int = 64,
+    action_scale: float = 20.0,
+    init_std: float = 0.14,
+) -> tuple[dict[str, ProbabilisticActor], dict[str, TensorDictModule]]:
+    """Per group: the policy (``(g, "observation") -> (g, "action")``, log-prob at
+    ``(g, "action_log_prob")``) and the critic (``-> (g, "state_value")``).
+
+    ``init_std``: the policy's initial standard deviation before the tanh (0.14 of the action
+    range, as train.ppo's ``log_std_init = -2``).
+    """
+    if critic not in CRITICS:
+        raise ValidationError(f"critic must be one of {sorted(CRITICS)}; found {critic!r}")
+    actors, critics = {}, {}
+    for g, agents, d, m in layout.groups:
+        n = len(agents)
+        mlp = MultiAgentMLP(
+            d,
+            2 * m,
+            n,
+            centralized=False,
+            share_params=True,
+            depth=2,
+            num_cells=width,
+            activation_class=nn.Tanh,
+        )
+        with torch.no_grad():  # a policy head near 0, as PPO implementations initialise it:
+            for p in list(mlp.parameters())[-2:]:  # inputs start as noise around 0, no bias
+                p.mul_(0.01)
+        net = nn.Sequential(
+            Standardize(d),
+            mlp,
+            NormalParamExtractor(scale_mapping=f"biased_softplus_{init_std}_0.001"),
+        )
+        actors[g] = ProbabilisticActor(
+            TensorDictModule(
+                net, in_keys=[(g, "observation")], out_keys=[(g, "loc"), (g, "scale")]
+            ),
+            in_keys=[(g, "loc"), (g, "scale")],
+            out_keys=[(g, "action")],
+            distribution_class=TanhNormal,
+            distribution_kwargs={"low": -float(action_scale), "high": float(action_scale)},
+            return_log_prob=True,
+            log_prob_key=(g, "action_log_prob"),
+        )
+        if critic == "central":
+            critics[g] = TensorDictModule(
+                CentralCriticInput(layout.state_dim, d, n, width),
+                in_keys=["state", (g, "observation")],
+                out_keys=[(g, "state_value")],
+            )
+        else:
+            mlp = MultiAgentMLP(
+                d,
+                1,
+                n,
+                centralized=False,
+                share_params=True,
+                depth=2,
+                num_cells=width,
+                activation_class=nn.Tanh,
+            )
+            critics[g] = TensorDictModule(
+                nn.Sequential(Standardize(d), mlp),
+                in_keys=[(g, "observation")],
+                out_keys=[(g, "state_value")],
+            )
+    return actors, critics
+
+
+def set_statistics(actors: Mapping[str, Any], critics: Mapping[str, Any], td: Any) -> None:
+    """Standardisation statistics of every network from a rollout ``td`` of the TorchRL env."""
+    for g in actors:
+        for mod in (*actors[g].modules(), *critics[g].modules()):
+            if isinstance(mod, Standardize):
+                mod.set_stats(td.get("state" if mod.source == "state" else (g, "observation")))
+
+
+def _tensors(actors: Mapping[str, Any], critics: Mapping[str, Any]) -> dict[str, Array]:
+    out = {}
+    for g in actors:
+        for part, module in (("actor", actors[g]), ("critic", critics[g])):
+            for k, v in module.state_dict().items():
+                out[f"{g}/{part}/{k}"] = v.detach().cpu().numpy()
+    return out
+
+
+def save_checkpoint(
+    folder: str | Path,
+    actors: Mapping[str, Any],
+    critics: Mapping[str, Any],
+    config: Mapping[str, Any],
+) -> dict[str, Any]:
+    """Write ``weights.npz`` and ``config.json`` (``config`` plus the ``files`` record) into
+    ``folder``; returns the config written."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    np.savez(folder / WEIGHTS_FILE, **_tensors(actors, critics))
+    cfg = {**config, "files": {WEIGHTS_FILE: {"sha256": file_sha256(folder / WEIGHTS_FILE)}}}
+    (folder / "config.json").write_text(json.dumps(cfg, indent=2) + "\n")
+    return cfg
+
+
+class MarlPolicy:
+    """A trained MAPPO/IPPO policy as a dict-API policy (SB3's ``predict``, as
+    :class:`posc_env.policies.PolicyPredictor`).
+
+    ``deterministic=True`` acts with the tanh of the Gaussian's mean (TorchRL's deterministic
+    exploration type); otherwise it samples.
+    """
+
+    def __init__(self, actors: Mapping[str, Any], layout: MarlLayout) -> None:
+        self.actors = dict(actors)
+        self.layout = layout
+        self.module = TensorDictSequential(*self.actors.values())
+        self.agents = [a for _, agents, _, _ in layout.groups for a in agents]
+
+    def predict(
+        self,
+        observation: Mapping[str, Any],
+        state: Any = None,
+        episode_start: Any = None,
+        deterministic: bool = False,
+    ) -> tuple[dict[str, Array], Any]:
+        """Actions of every agent (all agents of the env must be present)."""
+        if not isinstance(observation, Mapping):
+            raise ValidationError(
+                f"observations must be a mapping agent -> array; found {type(observation).__name__}"
+            )
+        missing = [a for a in self.agents if a not in observation]
+        if missing:
+            raise ValidationError(f"observations: missing agent(s) {missing}")
+        unknown = [a for a in observation if a not in set(self.agents)]
+        if unknown:
+            raise ValidationError(f"observations: unknown agent(s) {unknown}")
+        td = TensorDict(
+            {
+                g: TensorDict(
+                    observation=torch.as_tensor(
+                        np.stack([np.asarray(observation[a], dtype=np.float32) for a in agents])
+                    ),
+                    batch_size=(len(agents),),
+                )
+                for g, agents, _, _ in self.layout.groups
+            },
+            batch_size=(),
+        )
+        kind = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
+        with torch.no_grad(), set_exploration_type(kind):
+            td = self.module(td)
+        out = {}
+        for g, agents, _, _ in self.layout.groups:
+            act = td.get((g, "action")).numpy().astype(np.float64)
+            out.update({a: act[j] for j, a in enumerate(agents)})
+        return out, None
+
+    def __call__(self, observation: Mapping[str, Any]) -> dict[str, Array]:
+        return self.predict(observation, deterministic=True)[0]
+
+
+def _load_weights(path: Path, actors: Mapping[str, Any], critics: Mapping[str, Any]) -> None:
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {k: data[k] for k in data.files}
+    except ValueError as exc:  # pickled entries (allow_pickle=False refuses them)
+        raise ValidationError(f"{path}: {exc}") from None
+    except (OSError, EOFError, KeyError, zipfile.BadZipFile) as exc:  # a truncated/foreign file
+        raise ValidationError(
+            f"{path}: not a readable .npz file ({type(exc).__name__}: {exc})"
+        ) from None
+    expected = _tensors(actors, critics)
+    if sorted(arrays) != sorted(expected):
+        lost = sorted(set(expected) - set(arrays))
+        extra = sorted(set(arrays) - set(expected))
+        raise ValidationError(
+            f"{path}: tensors do not match the networks: missing {lost}, unexpected {extra}"
+        )
+    for k, v in arrays.items():
+        if v.shape != expected[k].shape or v.dtype != expected[k].dtype:
+            raise ValidationError(
+                f"{path}: tensor {k!r} has shape {v.shape} {v.dtype}; the network needs "
+                f"{expected[k].shape} {expected[k].dtype}"
+            )
+        if not np.isfinite(v).all():
+            raise ValidationError(f"{path}: tensor {k!r} has NaN or infinite entries")
+    for g in actors:
+        for part, module in (("actor", actors[g]), ("critic", critics[g])):
+            prefix = f"{g}/{part}/"
+            state = {
+                k[len(prefix) :]: torch.from_numpy(v)
+                for k, v in arrays.items()
+                if k.startswith(prefix)
+            }
+            module.load_state_dict(state)
+
+
+def load_checkpoint(path: str | Path, env: Any = None) -> MarlPolicy:
+    """A dict-API policy from a folder ``train.mappo`` wrote.
+
+    Parameters
+    ----------
+    path : str or Path
+        Folder with ``config.json`` and ``weights.npz``.
+    env : PositiveConsensusEnv, optional
+        The env to act in (default: one built from the checkpoint's env config); its groups and
+        sizes must be the ones trained on.
+
+    Raises
+    ------
+    ValidationError
+        Naming the file: a missing or invalid ``config.json`` (keys, algorithm, action scale,
+        layout), a ``weights.npz`` whose SHA-256 differs from the recorded one (changed,
+        truncated or another checkpoint's), that is no readable npz, holds pickled objects,
+        tensors of other names or shapes, or NaN weights; an env of another layout, or whose
+        ``action_bound`` is below the checkpoint's ``action_scale``.
+    """
+    path = Path(path)
+    cfg_file = path / "config.json"
+    if not cfg_file.is_file():
+        raise ValidationError(f"load_checkpoint: {cfg_file} not found (not a checkpoint folder)")
+    cfg = _read_json(cfg_file)
+    if not isinstance(cfg, dict):
+        raise ValidationError(f"{cfg_file}: not a mapping")
+    for key in ("algo", "critic", "env", "action_scale", "net_width", "layout", "files"):
+        if key not in cfg:
+            raise ValidationError(f"{cfg_file}: missing key {key!r}")
+    if cfg["algo"] not in ALGOS or CRITICS.get(cfg["critic"]) != cfg["algo"]:
+        raise ValidationError(
+            f"{cfg_file}: algo {cfg['algo']!r} with critic {cfg['critic']!r} is not one of "
+            f"{[f'{a} ({c} critic)' for c, a in CRITICS.items()]}"
+        )
+    if not isinstance(cfg["env"], dict) or not isinstance(cfg["files"], dict):
+        raise ValidationError(f"{cfg_file}: env and files must be mappings")
+    scale = check_positive_scalar(cfg["action_scale"], "action_scale", str(cfg_file))
+    if env is None:
+        from posc_env import parallel_env
+
+        try:
+            env = parallel_env(**cfg["env"])
+        except (ValidationError, TypeError) as exc:
+            raise ValidationError(f"{cfg_file}: env: {exc}") from None
+    base = env.unwrapped
+    layout = MarlLayout.from_env(base)
+    if cfg["layout"] != layout.record():
+        raise ValidationError(
+            f"{cfg_file}: layout: the checkpoint was trained on the layout {cfg['layout']}; the "
+            f"env has {layout.record()} (wrong env layout)"
+        )
+    check_action_scale(scale, base)
+    _check_file(path, WEIGHTS_FILE, cfg["files"], cfg_file)
+    actors, crit = make_networks(layout, cfg["critic"], int(cfg["net_width"]), scale)
+    _load_weights(path / WEIGHTS_FILE, actors, crit)
+    return MarlPolicy(actors, layout)
