@@ -33,6 +33,7 @@ def design():
 
 
 def stacked_state(env):
+    """The true states (what the shield reads from the state observations)."""
     return np.concatenate([env.unwrapped.agent_state(a) for a in env.possible_agents])
 
 
@@ -45,7 +46,9 @@ def test_step_applies_the_shielded_sum_of_reference_and_correction(design):
         corr = {a: rng.normal(0, 3.0, 1) for a in env.agents}
         if k == 2:  # a correction that would drive the states negative: the shield lifts it
             corr = {a: np.array([-500.0]) for a in env.agents}
-        x = stacked_state(env)
+        x = env.controller.observed_state(obs)
+        true = stacked_state(env)
+        assert np.all(x <= true) and np.all(true - x <= 2.0**-22 * np.abs(true))
         u_ref = ref(obs)
         want = env.controller.shield.project(
             x[:, None], np.concatenate([u_ref[a] + corr[a] for a in env.agents])[:, None]
@@ -98,13 +101,13 @@ def test_checkpoint_round_trip_is_reference_plus_scaled_correction(tmp_path, des
     assert max(float(np.abs(c).max()) for c in corr.values()) <= 1.5
     u_ref = ReferencePolicy(env, gains=design, feedback="state")(obs)
     want = pol.controller.shield.project(
-        stacked_state(env)[:, None],
+        pol.controller.observed_state(obs)[:, None],
         np.concatenate([u_ref[a] + corr[a] for a in env.agents])[:, None],
     ).u[:, 0]
     got, _ = pol.predict(obs, deterministic=True)
     np.testing.assert_allclose(np.concatenate([got[a] for a in env.agents]), want, atol=1e-12)
     r1 = posc_env.rollout(env, pol, seed=5)
-    r2 = posc_env.rollout(env, load_residual(folder, env), seed=5)
+    r2 = posc_env.rollout(env, load_residual(folder), seed=5)  # built on its own env
     np.testing.assert_array_equal(r1.u, r2.u)
     assert r1.x.min() >= 0.0
 

@@ -8,8 +8,10 @@ where ``u_ref`` is :class:`~posc_env.policies.reference.ReferencePolicy` with st
 the sampled design ``design(scenario, "state", dt=env.dt)`` (positive by certificate at the
 env's dt; :mod:`posc_env.control.sampled`), ``a_i`` the learner's action in [-1, 1] and the
 projection :class:`~posc_env.safety.PositivityShield` (the closest input in the box that keeps
-the next sampled state nonnegative for every nonnegative disturbance). A learner that outputs 0
-is the reference controller.
+the next sampled state nonnegative for every nonnegative disturbance), applied by the policy
+itself at the observed states (:meth:`ResidualController.observed_state`) with the model's
+matrices, so the same policy runs on any env of its layout. A learner that outputs 0 is the
+reference controller.
 
 - :class:`ResidualController` -- ``(observations, corrections) -> shielded inputs``;
 - :class:`ResidualEnv` -- the ParallelEnv wrapper the learner trains on (its actions are the
@@ -33,6 +35,9 @@ from posc_env.validation import Array
 
 __all__ = ["ResidualController", "ResidualEnv", "ResidualPolicy", "load_residual"]
 
+#: The relative rounding error of a float32 observation is at most 2^-24; twice that, to spare.
+FLOAT32_ROUNDING = 2.0**-23
+
 
 def reference_design(env: Any) -> Any:
     """``design(env.scenario, feedback="state", dt=env.dt)``: the certified sampled design."""
@@ -42,12 +47,16 @@ def reference_design(env: Any) -> Any:
 
 
 class ResidualController:
-    """Reference input plus correction, behind the positivity shield, for one env.
+    """Reference input plus correction, behind the positivity shield, for one env layout.
+
+    The shield projects with the states the agents observe (``observation="state"``: x_i is
+    part of each observation) and the matrices of ``env``'s model: built on the nominal env, a
+    policy keeps its nominal model on perturbed plants, as the reference's design does.
 
     Parameters
     ----------
     env : ParallelEnv of posc_env
-        The env acted in (bare or wrapped); state observations, ``reference="generator"``.
+        The model (bare or wrapped); state observations, ``reference="generator"``.
     design : Design, optional
         The reference gains (default :func:`reference_design`, computed here).
     """
@@ -63,18 +72,25 @@ class ResidualController:
         self.shield = PositivityShield(base.engine, base.dt, base.action_bound)
         self._start = base.engine.u_start
         self.agents = list(base.possible_agents)
+        self._x = {a: base.observation_layout(a)["x"] for a in self.agents}
 
     def reset(self) -> None:
         self.reference.reset()
 
+    def observed_state(self, observations: dict[str, Any]) -> Array:
+        """The stacked states x_i of the (float32) observations, each lowered by its largest
+        rounding error: below the true state, so a projection that keeps ``Phi x + Gamma u``
+        nonnegative at it keeps it at the true state (``Phi >= 0``: a positive system)."""
+        x = np.concatenate([np.asarray(observations[a], float)[self._x[a]] for a in self.agents])
+        return x - FLOAT32_ROUNDING * np.abs(x)
+
     def __call__(self, observations: dict[str, Any], corrections: dict[str, Any]) -> dict:
         """The shielded inputs ``proj(u_ref(observations) + corrections)``, by agent."""
-        base = self.env.unwrapped
         u_ref = self.reference(observations)
         u = np.concatenate(
             [np.asarray(u_ref[a], float) + np.asarray(corrections[a], float) for a in self.agents]
         )
-        x = np.concatenate([base.agent_state(a) for a in self.agents])
+        x = self.observed_state(observations)
         safe = self.shield.project(x.reshape(-1, 1), u.reshape(-1, 1)).u[:, 0]
         s = self._start
         return {a: safe[s[i] : s[i + 1]] for i, a in enumerate(self.agents)}
@@ -139,7 +155,7 @@ class ResidualPolicy:
         The correction's dict-API policy (a :class:`~posc_env.rl.sb3.SharedPolicy` whose action
         scale is the residual scale).
     controller : ResidualController
-        Built on the env the policy acts in (the shield reads its true state).
+        Built on the env (model) the policy acts in.
     """
 
     def __init__(self, residual: Any, controller: ResidualController) -> None:
@@ -160,7 +176,7 @@ class ResidualPolicy:
         return self.controller(observation, corr), None
 
 
-def load_residual(path: str | Path, env: Any) -> ResidualPolicy:
+def load_residual(path: str | Path, env: Any = None) -> ResidualPolicy:
     """The policy of a ``python -m train.ppo --residual`` checkpoint: the reference (its
     certified sampled design, rebuilt on ``env``), plus the loaded correction, behind the shield.
 
@@ -168,8 +184,9 @@ def load_residual(path: str | Path, env: Any) -> ResidualPolicy:
     ----------
     path : str or Path
         The checkpoint folder.
-    env : ParallelEnv of posc_env
-        The env the policy acts in (required: the shield reads its true state).
+    env : ParallelEnv of posc_env, optional
+        The env (model) the policy acts in: the reference is designed on it and the shield
+        uses its matrices (default: one built from the checkpoint's env config).
 
     Raises
     ------
@@ -185,4 +202,8 @@ def load_residual(path: str | Path, env: Any) -> ResidualPolicy:
             f"{cfg_file}: not a residual checkpoint (args.residual is not true); load it with "
             "posc_env.rl.sb3.load_checkpoint"
         )
+    if env is None:
+        import posc_env
+
+        env = posc_env.parallel_env(**cfg["env"])
     return ResidualPolicy(load_checkpoint(path, env), ResidualController(env))
