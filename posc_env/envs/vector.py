@@ -53,7 +53,7 @@ stream, as ``parallel_env.reset()`` without a seed does.
 
 Beside it: :class:`~posc_env.policies.batched_reference.BatchedReferencePolicy` (the paper's
 controller on
-these arrays) and :func:`~posc_env.rl.vecenv.sb3_vec_env`, a stable-baselines3 ``VecEnv`` over
+these arrays) and :class:`~posc_env.rl.sb3.SharedPolicyVecEnv`, a stable-baselines3 ``VecEnv`` over
 all ``E * N`` agents for parameter-shared training (the observation convention of
 :mod:`posc_env.rl.sb3`).
 """
@@ -68,17 +68,21 @@ import numpy as np
 from posc_env.envs.parallel import PositiveConsensusEnv
 from posc_env.errors import ValidationError
 from posc_env.sim import Simulator, make_config
+from posc_env.sim.backend import make_backend
 from posc_env.validation import Array, check_integer
 
 __all__ = ["VectorPositiveConsensusEnv", "vector_env"]
 
 
-def vector_env(num_envs: int, **kwargs: Any) -> VectorPositiveConsensusEnv:
+def vector_env(
+    num_envs: int, *, backend: str = "numpy", device: Any = None, **kwargs: Any
+) -> VectorPositiveConsensusEnv:
     """``num_envs`` copies of ``posc_env.parallel_env(**kwargs)``, stepped together.
 
-    See :class:`VectorPositiveConsensusEnv` and the module docstring.
+    See :class:`VectorPositiveConsensusEnv` and the module docstring; ``backend="torch"``
+    (with ``device="cpu"``, ``"cuda"`` or a ``torch.device``) steps them as torch tensors.
     """
-    return VectorPositiveConsensusEnv(num_envs, **kwargs)
+    return VectorPositiveConsensusEnv(num_envs, backend=backend, device=device, **kwargs)
 
 
 class VectorPositiveConsensusEnv(Simulator):
@@ -89,6 +93,13 @@ class VectorPositiveConsensusEnv(Simulator):
     ----------
     num_envs : int
         Number of copies E.
+    backend : {"numpy", "torch"}
+        The array library of the step (:mod:`posc_env.sim.backend`). With ``"torch"`` the
+        observations, rewards, terminations, truncations and infos are tensors on ``device``
+        and actions may be tensors; the semantics are the numpy backend's (equal to float64
+        round-off). The sparse large-N path is numpy only.
+    device : None, str or torch.device
+        numpy: None or ``"cpu"``; torch: any device (default ``"cpu"``).
     **kwargs
         Every keyword of :func:`posc_env.parallel_env` except ``render_mode`` (render one copy
         with a ParallelEnv instead).
@@ -110,15 +121,18 @@ class VectorPositiveConsensusEnv(Simulator):
     metadata = {"name": "posc_v0", "autoreset_mode": "same-step"}
     render_mode = None
 
-    def __init__(self, num_envs: int, **kwargs: Any) -> None:
+    def __init__(
+        self, num_envs: int, *, backend: str = "numpy", device: Any = None, **kwargs: Any
+    ) -> None:
         E = check_integer(num_envs, "num_envs", minimum=1)
+        be = make_backend(backend, device)
         if kwargs.get("render_mode") is not None:
             raise ValidationError(
                 "vector_env does not render; render one copy with posc_env.parallel_env"
             )
         kwargs.pop("render_mode", None)
         config = make_config(**kwargs)
-        super().__init__(config, E, padded=True)
+        super().__init__(config, E, padded=True, backend=be)
         self._env: PositiveConsensusEnv | None = None
         self.possible_agents = list(self.layout.names)
         b = config.action_bound
@@ -129,6 +143,8 @@ class VectorPositiveConsensusEnv(Simulator):
         self.action_space = gymnasium.spaces.Box(-b, b, (E, N, self.act_dim), np.float32)
         self._false_en = np.zeros((E, N), dtype=bool)  # shared by the steps where none ends
         self._false_en.setflags(write=False)
+        if not be.is_numpy:
+            self._false_en = be.zeros((E, N), bool)
 
     @property
     def env(self) -> PositiveConsensusEnv:
@@ -191,15 +207,15 @@ class VectorPositiveConsensusEnv(Simulator):
             terms = truncs = self._false_en
             return obs, rewards, terms, truncs, self.infos()
         N = self.N
-        terms = np.repeat(dead[:, None], N, axis=1)
-        truncs = np.repeat(trunc[:, None], N, axis=1)
+        to = self.backend.asarray  # (numpy: the arrays themselves)
+        terms = to(np.repeat(dead[:, None], N, axis=1))
+        truncs = to(np.repeat(trunc[:, None], N, axis=1))
         final_infos = self.infos()
         self.restart(np.flatnonzero(done))
         infos = self.infos()
         infos["final_obs"] = obs
-        infos["_final_obs"] = done
+        infos["_final_obs"] = infos["_final_info"] = to(done)
         infos["final_info"] = final_infos
-        infos["_final_info"] = done
         return self.observations, rewards, terms, truncs, infos
 
     @property

@@ -79,3 +79,32 @@ class BufferPool:
         # A copy or a pickle starts with no pooled arrays (their reference counts are this
         # process's); what it returned so far travels with whoever holds it.
         return {**self.__dict__, "_bufs": []}
+
+
+class FreshBuffers:
+    """:class:`BufferPool`'s interface for array libraries whose views do not hold their base
+    array (torch: a view keeps the *storage* alive, not the tensor object, so a reference count
+    cannot tell a free array): :meth:`take` always returns a fresh array (``size`` is 0).
+
+    Parameters
+    ----------
+    backend : posc_env.sim.backend.TorchBackend
+        What allocates (its ``empty``; a device's caching allocator makes this cheap).
+    shape : tuple of int
+    dtype : numpy dtype
+    """
+
+    size = 0
+
+    def __init__(self, backend: Any, shape: tuple[int, ...], dtype: Any = float) -> None:
+        self.shape = tuple(shape)
+        self.dtype = np.dtype(dtype)
+        self._backend = backend
+
+    def take(self) -> Any:
+        """A fresh array of the pool's shape (contents unspecified)."""
+        return self._backend.empty(self.shape, self.dtype)
+
+    def __len__(self) -> int:
+        """Arrays kept: none."""
+        return 0

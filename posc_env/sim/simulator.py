@@ -37,7 +37,8 @@ import scipy.sparse as sp
 from posc_env.errors import NonFiniteError, ValidationError
 from posc_env.model.discretisation import consensus_exponential
 from posc_env.model.topology import TIME_TOL, ExplicitSwitching, PeriodicSwitching
-from posc_env.sim.buffers import BufferPool
+from posc_env.sim.backend import NumpyBackend, TorchBackend
+from posc_env.sim.buffers import BufferPool, FreshBuffers
 from posc_env.sim.config import EnvConfig
 from posc_env.sim.engine import Engine
 from posc_env.sim.layout import Layout
@@ -45,9 +46,6 @@ from posc_env.sim.options import Overrides, parse_options, parse_seeds
 from posc_env.validation import Array
 
 __all__ = ["Simulator"]
-
-# The reductions of the hot path, called without ndarray.min/max's Python wrapper.
-_min, _max, _add = np.minimum.reduce, np.maximum.reduce, np.add.reduce
 
 #: Generators with n0 * N up to this are stepped with one dense kron(e^{A0 h}, e^{-mu L h}).
 KRON_UP_TO = 256
@@ -101,10 +99,22 @@ class Simulator:
     padded : bool
         Observations as (E, N, obs_dim) padded with zeros (True, the vector env's), or as
         (E, sum of sizes) with the agents' observations concatenated (False, the ParallelEnv's).
+    backend : NumpyBackend or TorchBackend, optional
+        The array library the step runs on (:func:`posc_env.sim.backend.make_backend`; default
+        numpy). With torch, the state, products, rewards, observations and infos are tensors on
+        the backend's device; the per-copy bookkeeping stays on the CPU (see
+        :mod:`posc_env.sim.backend`). The sparse large-N path is numpy only.
     """
 
-    def __init__(self, config: EnvConfig, num_envs: int, padded: bool = True) -> None:
+    def __init__(
+        self,
+        config: EnvConfig,
+        num_envs: int,
+        padded: bool = True,
+        backend: NumpyBackend | TorchBackend | None = None,
+    ) -> None:
         config.expose(self)
+        self.backend = be = NumpyBackend() if backend is None else backend
         self.num_envs = E = num_envs
         self.padded = padded
         sc = config.scenario
@@ -122,7 +132,7 @@ class Simulator:
         self._u_pad = not bool(self.action_mask.all())
         # Row of the stacked input u for each real action entry (padded layout, flattened).
         self._u_cols = np.flatnonzero(self.action_mask.ravel())
-        self._u_agent = np.repeat(np.arange(N), m)
+        self._u_agent = self._u_agent_index = np.repeat(np.arange(N), m)
 
         # Cached matrices of the common step length.
         h = self.dt
@@ -157,6 +167,41 @@ class Simulator:
         self._np_randoms: list[np.random.Generator | None] = [None] * E
         self._np_random_seeds: list[Any] = [None] * E
         self.ready = False
+        if not be.is_numpy:
+            self._to_device(be)
+
+    def _to_device(self, be: TorchBackend) -> None:
+        """Convert the cached matrices and per-step buffers to the backend, once."""
+        eng = self.engine
+        if eng.sparse or self._sparse_graph:
+            raise ValidationError(
+                f"backend={be.name!r}: the sparse path (agents' matrices sparse, or more than "
+                f"SPARSE_GRAPH_ABOVE agents: here N = {self.N}) runs on numpy only; use "
+                "backend='numpy'"
+            )
+        dev = be.asarray
+        self._products = [(dev(m), a, b) for m, a, b in self._products]
+        self._output_products = [(dev(m), a, b) for m, a, b in self._output_products]
+        self._P, self._C0 = dev(self._P), dev(self._C0)
+        self._Lneg = [dev(L) for L in self._Lneg]
+        self._G = [dev(G) for G in self._G]
+        self._K = [None if K is None else dev(K) for K in self._K]
+        if self._fused:
+            self._Phi = [dev(m) for m in self._Phi]
+            self._F = [dev(m) for m in self._F]
+        self._deg = dev(self._deg, self.layout.dtype)
+        self._gidx = be.index(self._gidx)
+        self._u_cols = be.index(self._u_cols)
+        self._u_agent_index = be.index(self._u_agent)
+        if self._min_runs is None:
+            self._min_rows = be.index(self._min_rows)
+            self._min_buf = be.empty(self._min_buf.shape)
+        self._stage = be.zeros(self._stage.shape, self.layout.dtype)
+        self._zero_ne = be.zeros((self.N, self.num_envs))
+        self._zero_eq = be.zeros((self.num_envs, self.q))
+        self._noclip = be.zeros((self.N, self.num_envs), bool)
+        self._zpool = FreshBuffers(be, self._zpool.shape, np.float64)
+        self._obs_pool = FreshBuffers(be, self._obs_pool.shape, self.layout.dtype)
 
     # --- layout --------------------------------------------------------------------------------
 
@@ -378,12 +423,13 @@ class Simulator:
 
     def _most_negative(self, X: Array) -> Array:
         """``min(0, smallest state component)`` of each agent: (N, E), a fresh array."""
+        be = self.backend
         if self._min_runs is None:
-            rows = np.take(X, self._min_rows, axis=0, out=self._min_buf, mode="clip")
-            return _min(rows.reshape(self._min_shape), axis=0, initial=0.0)
-        out = np.empty((self.N, self.num_envs))
+            rows = be.gather_rows(X, self._min_rows, out=self._min_buf)
+            return be.min0(rows.reshape(self._min_shape), 0)
+        out = be.empty((self.N, self.num_envs))
         for rows, agents, shape in self._min_runs:
-            _min(X[rows].reshape(shape), axis=1, out=out[agents], initial=0.0)
+            be.min0(X[rows].reshape(shape), 1, out=out[agents])
         return out
 
     # --- randomness ----------------------------------------------------------------------------
@@ -414,8 +460,9 @@ class Simulator:
         for k, s in enumerate(seeds):
             if s is not None or self._np_randoms[k] is None:
                 self._np_randoms[k], self._np_random_seeds[k] = gymnasium.utils.seeding.np_random(s)
-        self._Z = np.zeros((self._n_rows, E))
-        self._x0 = self._Z[self._sl["x0"]] if self._fused else np.empty((self.n0, E))
+        be = self.backend
+        self._Z = be.zeros((self._n_rows, E))
+        self._x0 = self._Z[self._sl["x0"]] if self._fused else be.empty((self.n0, E))
         self._k = np.zeros(E, dtype=np.int64)
         self._graph = np.zeros(E, dtype=np.intp)
         self._next = np.zeros(E)
@@ -430,13 +477,14 @@ class Simulator:
     def restart(self, copies: Array) -> None:
         """Start new episodes in ``copies`` (continuing their random streams, as ``reset()``
         without a seed), keeping the arrays returned so far untouched."""
+        be = self.backend
         Z = self._zpool.take()  # results returned so far are views of the old one
-        np.copyto(Z, self._Z)
+        be.copyto(Z, self._Z)
         self._Z = Z
         if self._fused:
             self._x0 = Z[self._sl["x0"]]
-        self._clipped = self._clipped.copy()
-        self._clipped[:, copies] = False
+        self._clipped = be.copy(self._clipped)
+        self._clipped[:, be.index(copies)] = False
         self._new_episodes(copies, [(None, None)] * self.num_envs)
         k0 = int(self._k[0])
         self._sync = k0 if bool((self._k == k0).all()) else None
@@ -451,10 +499,13 @@ class Simulator:
         S, Z = self.S, self._Z
         w_default = np.array(sc.w0, dtype=float)
         x0_default = w_default.mean(axis=0)
-        W3 = self._w3(Z) if self._gen else None
+        be = self.backend
         if self._x0.shape[1] != self.num_envs:  # shared: one column per copy again
-            self._x0 = np.repeat(self._x0, self.num_envs, axis=1)
-        xs = np.empty((S, len(copies)))
+            self._x0 = be.repeat_cols(self._x0, self.num_envs)
+        k = len(copies)
+        xs = np.empty((S, k))
+        ws = np.empty((self.n0, self.N, k)) if self._gen else None
+        x0s = np.empty((self.n0, k))
         for j, c in enumerate(copies):
             rng = self._np_randoms[c]
             x = rng.uniform(lo, hi, size=S)
@@ -463,14 +514,18 @@ class Simulator:
                 x = np.where(np.isnan(x_over), x, x_over)
             xs[:, j] = x
             W = w_default if w_over is None else w_over
-            if W3 is not None:
-                W3[:, :, c] = W.T
-            self._x0[:, c] = x0_default if w_over is None else W.mean(axis=0)
+            if ws is not None:
+                ws[:, :, j] = W.T
+            x0s[:, j] = x0_default if w_over is None else W.mean(axis=0)
             sched = sc.switching.schedule(rng)
             self._sched[c] = sched
             self._graph[c] = sched.graph_at(0.0)
             self._next[c] = sched.next_switch(0.0)
-        Z[self._sl["x"], copies] = xs
+        cols = be.index(copies)  # one write per block (one transfer with a device)
+        if ws is not None:
+            self._w3(Z)[:, :, cols] = be.asarray(ws)
+        self._x0[:, cols] = be.asarray(x0s)
+        Z[self._sl["x"], cols] = be.asarray(xs)
         self._k[copies] = 0
 
     def _share_pattern(self) -> None:
@@ -480,7 +535,7 @@ class Simulator:
         if self._fused or self._sync is None or x0.shape[1] == 1:
             return
         if bool((x0 == x0[:, :1]).all()):
-            self._x0 = x0[:, :1].copy()
+            self._x0 = self.backend.copy(x0[:, :1])
 
     def _w3(self, Z: Array) -> Array:
         """The generator block of ``Z`` as a (n0, N, E) view."""
@@ -514,14 +569,15 @@ class Simulator:
         Z = self._zpool.take()
         X = Z[self._sl["x"]]
         fused = self._fused
+        matmul = self.backend.matmul
         if fused:  # agents, generator (the first copy's graph) and pattern in one product
-            np.matmul(self._Phi[int(self._graph[0])], Zo[self._fsrc], out=Z[self._fdst])
+            matmul(self._Phi[int(self._graph[0])], Zo[self._fsrc], out=Z[self._fdst])
         else:
             for mat, src, dst in self._products:
                 if self.engine.sparse:
                     Z[dst] = mat @ Zo[src]
                 else:
-                    np.matmul(mat, Zo[src], out=Z[dst])
+                    matmul(mat, Zo[src], out=Z[dst])
         if not self.disturbance.is_zero:
             self._disturb(Zo, X)
         if self._gen:
@@ -553,17 +609,19 @@ class Simulator:
         infinite values refused naming the agent) and hold them as the next step's inputs.
         ``who(copy, agent)`` gives the original action for the error message."""
         b = self.config.action_bound
-        if _max(U, axis=None) <= b and _min(U, axis=None) >= -b:  # NaN fails both
+        be = self.backend
+        if be.within(U, b):  # NaN fails
             self._set_inputs(self._Z, U)
             self._clipped = self._noclip
             return
-        self._clip_inputs(U.astype(np.float64), who)
+        self._clip_inputs(be.float_copy(U), who)
 
     def _clip_inputs(self, U: Array, who: Any) -> None:
         """The slow path of the input check: name the first non-finite input, clip the rest."""
-        bad = ~np.isfinite(U)
-        if bad.any():
-            r, c = np.argwhere(bad)[0]
+        be = self.backend
+        if not bool(be.isfinite(U).all()):
+            U = be.to_numpy(U)
+            r, c = np.argwhere(~np.isfinite(U))[0]
             i = int(self._u_agent[r])
             where = (
                 self.layout.names[i] if self.num_envs == 1 else f"copy {c}, {self.layout.names[i]}"
@@ -575,23 +633,28 @@ class Simulator:
             )
             raise ValidationError(f"{where}: action contains NaN or infinite values: {shown!r}")
         b = self.config.action_bound
-        over = np.abs(U) > b
-        np.clip(U, -b, b, out=U)
+        over = abs(U) > b
+        be.clip_(U, b)
         self._set_inputs(self._Z, U)
-        self._clipped = np.logical_or.reduceat(over, self.engine.u_start[:-1], axis=0)
+        self._clipped = be.any_reduceat(over, self.engine.u_start[:-1], self._u_agent_index)
 
     def put_actions(self, actions: Any) -> None:
         """Check padded actions (E, N, act_dim) and hold them as the next step's inputs."""
         E, N, D = self.num_envs, self.N, self.act_dim
-        try:
-            a = np.asarray(actions)
-        except (TypeError, ValueError):
-            raise ValidationError(f"actions are not numeric: {actions!r}") from None
+        be = self.backend
+        if not be.is_numpy:
+            a = be.actions(actions)
+        else:
+            try:
+                a = np.asarray(actions)
+            except (TypeError, ValueError):
+                raise ValidationError(f"actions are not numeric: {actions!r}") from None
         if a.shape != (E, N, D):
             raise ValidationError(
-                f"actions have shape {a.shape}; expected (num_envs, N, act_dim) = ({E}, {N}, {D})"
+                f"actions have shape {tuple(a.shape)}; expected (num_envs, N, act_dim) = "
+                f"({E}, {N}, {D})"
             )
-        if a.dtype.kind not in "fiub":
+        if be.is_numpy and a.dtype.kind not in "fiub":
             try:
                 a = a.astype(np.float64)
             except (TypeError, ValueError):
@@ -605,14 +668,18 @@ class Simulator:
         """Write the stacked inputs ``U`` (M, E) into their two blocks of ``Z``."""
         u, u2 = self._sl["u"], self._sl["u2"]
         m1 = u.stop - u.start
-        np.copyto(Z[u], U[:m1])
+        copyto = self.backend.copyto
+        copyto(Z[u], U[:m1])
         if u2.stop > u2.start:
-            np.copyto(Z[u2], U[m1:])
+            copyto(Z[u2], U[m1:])
 
     def _inputs(self, Z: Array) -> Array:
-        """The stacked inputs (M, E) held in ``Z``."""
+        """The stacked inputs (M, E) held in ``Z``, as a numpy array."""
         u, u2 = self._sl["u"], self._sl["u2"]
-        return np.concatenate([Z[u], Z[u2]]) if u2.stop > u2.start else Z[u]
+        to_numpy = self.backend.to_numpy
+        if u2.stop > u2.start:
+            return np.concatenate([to_numpy(Z[u]), to_numpy(Z[u2])])
+        return to_numpy(Z[u])
 
     def _groups(self) -> list[tuple[int, Any]]:
         """Copies that share their step index: [(k, columns)] (columns None = all)."""
@@ -626,20 +693,22 @@ class Simulator:
         disturbance breakpoint inside is redone piece by piece (``Engine.step_agents``)."""
         h = self.dt
         dist = self.disturbance
+        be = self.backend
         for kv, cols in self._groups():
             t = kv * h
             cuts = dist.breakpoints(t, t + h)
-            if not cuts:
-                v = self.engine.disturbance_effect(t, t + h, self._mats)
+            if not cuts:  # (computed on the CPU: one vector per step to the device)
+                v = be.asarray(self.engine.disturbance_effect(t, t + h, self._mats))
                 if cols is None:
                     X += v[:, None]
                 else:
-                    X[:, cols] += v[:, None]
+                    X[:, be.index(cols)] += v[:, None]
                 continue
-            # A breakpoint inside the step: redo these copies piece by piece.
+            # A breakpoint inside the step: redo these copies piece by piece (on the CPU).
             sel = slice(None) if cols is None else cols
-            x = Zo[self._sl["x"]][:, sel]
-            X[:, sel] = self.engine.step_agents(x, self._inputs(Zo)[:, sel], t, h, cuts)
+            x = be.to_numpy(Zo[self._sl["x"]])[:, sel]
+            x = self.engine.step_agents(x, self._inputs(Zo)[:, sel], t, h, cuts)
+            X[:, slice(None) if cols is None else be.index(cols)] = be.asarray(x)
 
     def _pieces(self, sched: Any, t: float) -> list[tuple[int, float]]:
         """The (graph, length) pieces of [t, t + dt], cut at the schedule's switching instants."""
@@ -657,24 +726,26 @@ class Simulator:
     def _apply_generator(self, Wc: Array, g: int, s: float, out: Array | None = None) -> Array:
         """``e^{-mu L_g s} W e^{A0^T s}`` in the (n0, N, copies) layout."""
         n0 = self.n0
+        be = self.backend
         K = self._K[g] if s == self.dt else None
         if K is not None:  # small: one product with kron(e^{A0 s}, e^{-mu L s})
             W2 = Wc.reshape(n0 * self.N, -1)
             if out is None:
                 return (K @ W2).reshape(Wc.shape)
-            np.matmul(K, W2, out=out.reshape(W2.shape))
+            be.matmul(K, W2, out=out.reshape(W2.shape))
             return out
         eng = self.engine
-        P = self._P if s == self.dt else eng.pattern_matrix(s)
+        P = self._P if s == self.dt else be.asarray(eng.pattern_matrix(s))
         if self._sparse_graph:
             GW = self._consensus_uniform(Wc, g, s)
         elif s == self.dt:
-            GW = np.matmul(self._G[g], Wc)
-        else:  # a piece cut by a switching instant
-            GW = np.matmul(consensus_exponential(eng.graphs[g].laplacian, eng.mu, s), Wc)
+            GW = be.matmul(self._G[g], Wc)
+        else:  # a piece cut by a switching instant (its matrix made on the CPU)
+            G = be.asarray(consensus_exponential(eng.graphs[g].laplacian, eng.mu, s))
+            GW = be.matmul(G, Wc)
         if out is None:
             return (P @ GW.reshape(n0, -1)).reshape(GW.shape)
-        np.matmul(P, GW.reshape(n0, -1), out=out.reshape(n0, -1))
+        be.matmul(P, GW.reshape(n0, -1), out=out.reshape(n0, -1))
         return out
 
     def _consensus_uniform(self, Wc: Array, g: int, s: float) -> Array:
@@ -752,12 +823,15 @@ class Simulator:
                 self._apply_generator(W, int(graphs[0]), h, out=Wn)
         else:
             plain = ~inner
+            index = self.backend.index
             for g in np.unique(graphs[plain]):
-                cols = np.flatnonzero(plain & (graphs == g))
+                cols = index(np.flatnonzero(plain & (graphs == g)))
                 Wn[:, :, cols] = self._apply_generator(W[:, :, cols], int(g), h)
             for _, cols in self._crossing_groups(np.flatnonzero(inner)):
+                c0 = cols[0]
+                cols = index(cols)
                 Wc = W[:, :, cols]
-                for g, s in self._pieces(self._sched[cols[0]], float(t[cols[0]])):
+                for g, s in self._pieces(self._sched[c0], float(t[c0])):
                     Wc = self._apply_generator(Wc, g, s)
                 Wn[:, :, cols] = Wc
         if crossing.any():
@@ -795,8 +869,9 @@ class Simulator:
     def _observe(self) -> Array:
         """Fill the observation rows of ``Z``, gather the observations, compute the rewards
         (E, N) and check that all is finite; returns the terminated flags (E,) of all copies."""
-        eng, Z, sl = self.engine, self._Z, self._sl
+        eng, Z, sl, be = self.engine, self._Z, self._sl, self.backend
         E, N, l = self.num_envs, self.N, self.l
+        matmul = be.matmul
         X = Z[sl["x"]]
         Y = Z[sl["y"]]
         nb = Z[sl["nb"]]
@@ -807,72 +882,74 @@ class Simulator:
         )
         g = int(graphs[0])
         if self._fused:  # outputs, C0 w_i, neighbour terms, errors and y0 in one product
-            np.matmul(self._F[g], Z[self._fdst], out=Z[self._ffdst])
+            matmul(self._F[g], Z[self._fdst], out=Z[self._ffdst])
             y0 = Z[sl["y0"]]
         else:
             if eng.sparse:
                 Y[...] = eng.C @ X
             else:  # C is block diagonal: the two halves of the state update
                 for Cg, xs, ys in self._output_products:
-                    np.matmul(Cg, Z[xs], out=Z[ys])
+                    matmul(Cg, Z[xs], out=Z[ys])
             y0 = self._C0 @ self._x0  # (l, E), or (l, 1) when shared
             if self._gen:
                 w2 = Z[sl["w"]].reshape(self.n0, -1)
-                np.matmul(self._C0, w2, out=Z[sl["c0w"]].reshape(l, -1))
+                matmul(self._C0, w2, out=Z[sl["c0w"]].reshape(l, -1))
         if uniform:  # (the fused product wrote the neighbour terms already)
             if self._sparse_graph:
                 nb[...] = (self._Lneg[g] @ Y.reshape(N, l * E)).reshape(N * l, E)
             elif not self._fused:
-                np.matmul(self._Lneg[g], Y.reshape(N, l * E), out=nb.reshape(N, l * E))
+                matmul(self._Lneg[g], Y.reshape(N, l * E), out=nb.reshape(N, l * E))
         else:
             Yg = Y.reshape(N, l, E)
             nb3 = nb.reshape(N, l, E)
             for g in np.unique(graphs):
                 cols = np.flatnonzero(graphs == g)
+                k, cols = len(cols), be.index(cols)
                 part = self._Lneg[g] @ Yg[:, :, cols].reshape(N, -1)
-                nb3[:, :, cols] = part.reshape(N, l, len(cols))
+                nb3[:, :, cols] = part.reshape(N, l, k)
         if self._fused:
             err = Z[sl["e"]]  # (N l, E)
         else:
-            err = np.subtract(Y.reshape(N, l, E), y0[None]).reshape(N * l, E)
+            err = (Y.reshape(N, l, E) - y0[None]).reshape(N * l, E)
         if l == 1:
             r = err * err
         else:
-            r = (err * err).reshape(N, l, E).sum(axis=1)
-        lo = _min(X, axis=None)
+            r = (err * err).reshape(N, l, E).sum(1)
+        lo = be.amin(X)
         if lo >= 0.0:
             viol = self._zero_ne
             dead = self._no_dead
         else:
             m = self._most_negative(X)  # -v_i
             v2 = m * m
-            viol = np.subtract(0.0, m, out=m)  # v_i = max(-min x, 0), +0.0 where none
+            viol = be.negate(m)  # v_i = max(-min x, 0), +0.0 where none
             if self.config.positivity == "terminate":
-                dead = (viol > self.config.positivity_tol).any(axis=0)
+                dead = be.any0(viol > self.config.positivity_tol)
             else:
                 dead = self._no_dead
             v2 *= self.config.positivity_weight
             r += v2
         r *= -self.dt  # bitwise -(|e|^2 + weight v^2) dt, as the ParallelEnv
         lim = self._finite_limit
-        if not (lo >= -lim and _max(X, axis=None) <= lim and math.isfinite(_add(r, axis=None))):
-            self._raise_non_finite(X, r)
+        if not (lo >= -lim and be.amax(X) <= lim and math.isfinite(be.total(r))):
+            self._raise_non_finite(be.to_numpy(X), be.to_numpy(r))
         # Within range: the observations cast without overflow.
         stage = self._stage
+        copyto = be.copyto
         for rows, srows in self._stage_runs:
-            np.copyto(stage[srows], Z[rows])
+            copyto(stage[srows], Z[rows])
         if not uniform:
-            stage[self._stage_deg] = self._deg[:, graphs]
+            stage[self._stage_deg] = self._deg[:, be.index(graphs)]
             self._stage_graph = None
         elif self._stage_graph != g:
             stage[self._stage_deg] = self._deg[:, g : g + 1]
             self._stage_graph = g
-        # Gather (indices valid by construction: mode="clip" skips the check); the
+        # Gather (indices valid by construction: numpy's mode="clip" skips the check); the
         # observations are a transposed view of a pooled array.
         if self._obs_pool.size:
-            gathered = stage.take(self._gidx, axis=0, out=self._obs_pool.take(), mode="clip")
+            gathered = be.gather_rows(stage, self._gidx, out=self._obs_pool.take())
         else:  # small: a fresh array is cheaper than a pooled one
-            gathered = stage.take(self._gidx, axis=0, mode="clip")
+            gathered = be.gather_rows(stage, self._gidx)
         self._obs = gathered.T.reshape(E, N, self.obs_dim) if self.padded else gathered.T
         self._rewards = r.T
         self._last = (X, Y, err, y0, viol)
@@ -924,13 +1001,19 @@ class Simulator:
             t = self._k * h
             ks, inv = np.unique(self._k, return_inverse=True)
             d = np.stack([self.disturbance(kv * h) for kv in ks])[inv.ravel()]
+        be = self.backend
+        graph = self._graph.copy()
+        if not be.is_numpy:  # (E,) and (E, q) vectors of the CPU bookkeeping, sent over
+            t, graph = be.asarray(t), be.asarray(graph)
+            if d is not self._zero_eq:
+                d = be.asarray(d)
         infos = {
             "t": t,
-            "y": Y.reshape(N, l, E).transpose(2, 0, 1),
-            "y0": y0.T if y0.shape[1] == E else np.repeat(y0.T, E, axis=0),
-            "e": err.reshape(N, l, E).transpose(2, 0, 1),
+            "y": be.permute(Y.reshape(N, l, E), 2, 0, 1),
+            "y0": y0.T if y0.shape[1] == E else be.repeat_rows(y0.T, E),
+            "e": be.permute(err.reshape(N, l, E), 2, 0, 1),
             "d": d,
-            "graph": self._graph.copy(),
+            "graph": graph,
             "positivity_violation": viol.T,
             "action_clipped": self._clipped.T,
         }

@@ -1,0 +1,307 @@
+"""Array backends of the simulator: numpy (the default) or torch on a device.
+
+The simulator's step is written once (:mod:`posc_env.sim.simulator`), against the handful of
+array operations collected here. :func:`make_backend` picks numpy or torch at construction;
+the numpy backend's operations are numpy's own functions (no wrapper on the hot path), the
+torch backend's are their torch counterparts on ``device``.
+
+Why not ``array_api_compat.array_namespace``: the Python array API standard has no ``out=``
+argument and no ``take(..., out=)``/``copyto``, and the step is built on exactly those
+(preallocated products and gathers into pooled arrays, see :mod:`posc_env.sim.buffers`); its
+numpy wrappers also cost a Python call per operation where a step has a budget of about a
+microsecond per numpy call.
+
+What stays on the CPU with torch: the per-copy bookkeeping (step counters, active graph, next
+switching instant, the switching schedules and each copy's ``np.random.Generator``, so that a
+copy draws exactly what a ParallelEnv draws) and the disturbance's per-step vector, which is
+computed in numpy and sent to the device (one vector of ``sum n_i`` numbers per step). A step
+with a disturbance breakpoint inside it is redone on the CPU for the copies concerned, and
+actions with non-finite entries are reported from a CPU copy. Everything else -- state,
+products, rewards, observations, infos -- is a tensor on ``device``.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any
+
+import numpy as np
+
+from posc_env.errors import InputTypeError, ValidationError
+
+__all__ = ["BACKENDS", "NumpyBackend", "TorchBackend", "make_backend"]
+
+#: The accepted ``backend`` names.
+BACKENDS = ("numpy", "torch")
+
+_min, _max, _add = np.minimum.reduce, np.maximum.reduce, np.add.reduce
+
+
+class NumpyBackend:
+    """numpy on the CPU: every operation is the numpy function itself."""
+
+    name = "numpy"
+    device = None
+    is_numpy = True
+    float64 = np.float64
+    bool_ = np.bool_
+    matmul = staticmethod(np.matmul)
+    copyto = staticmethod(np.copyto)
+    zeros = staticmethod(np.zeros)
+    empty = staticmethod(np.empty)
+    permute = staticmethod(np.ndarray.transpose)
+    copy = staticmethod(np.ndarray.copy)
+    amin = staticmethod(functools.partial(_min, axis=None))
+    amax = staticmethod(functools.partial(_max, axis=None))
+    total = staticmethod(functools.partial(_add, axis=None))
+
+    @staticmethod
+    def asarray(a: Any, dtype: Any = None) -> np.ndarray:
+        """``a`` as an array of this backend (numpy: ``np.asarray``)."""
+        return np.asarray(a, dtype=dtype)
+
+    @staticmethod
+    def index(a: Any) -> Any:
+        """Integer indices usable on this backend's arrays."""
+        return a
+
+    @staticmethod
+    def to_numpy(a: Any) -> np.ndarray:
+        """A numpy view (numpy) or CPU copy (torch) of ``a``."""
+        return np.asarray(a)
+
+    @staticmethod
+    def gather_rows(src: np.ndarray, idx: np.ndarray, out: np.ndarray | None = None) -> Any:
+        """``src[idx]`` along the first axis (indices valid by construction), into ``out``."""
+        return src.take(idx, axis=0, out=out, mode="clip")
+
+    @staticmethod
+    def min0(a: np.ndarray, axis: int, out: np.ndarray | None = None) -> np.ndarray:
+        """``min(0, a.min(axis))``."""
+        return _min(a, axis=axis, out=out, initial=0.0)
+
+    @staticmethod
+    def negate(m: np.ndarray) -> np.ndarray:
+        """``0 - m`` in place (+0.0 where ``m`` is 0)."""
+        return np.subtract(0.0, m, out=m)
+
+    @staticmethod
+    def any0(a: np.ndarray) -> np.ndarray:
+        """``a.any(axis=0)`` as a numpy bool array."""
+        return a.any(axis=0)
+
+    @staticmethod
+    def repeat_rows(a: np.ndarray, k: int) -> np.ndarray:
+        """A (1, n) array repeated to (k, n)."""
+        return np.repeat(a, k, axis=0)
+
+    @staticmethod
+    def repeat_cols(a: np.ndarray, k: int) -> np.ndarray:
+        """A (n, 1) array repeated to (n, k)."""
+        return np.repeat(a, k, axis=1)
+
+    @staticmethod
+    def within(U: np.ndarray, b: float) -> bool:
+        """Whether every entry of ``U`` lies in ``[-b, b]`` (NaN does not)."""
+        return bool(_max(U, axis=None) <= b and _min(U, axis=None) >= -b)
+
+    @staticmethod
+    def any_reduceat(a: np.ndarray, starts: np.ndarray, agent_of: Any) -> np.ndarray:
+        """``a.any()`` over the row blocks starting at ``starts`` (rows of agent
+        ``agent_of[r]``)."""
+        return np.logical_or.reduceat(a, starts, axis=0)
+
+    isfinite = staticmethod(np.isfinite)
+
+    @staticmethod
+    def float_copy(a: np.ndarray) -> np.ndarray:
+        """A float64 copy of ``a``."""
+        return a.astype(np.float64)
+
+    @staticmethod
+    def clip_(a: np.ndarray, b: float) -> None:
+        """Clip ``a`` to ``[-b, b]`` in place."""
+        np.clip(a, -b, b, out=a)
+
+
+class TorchBackend:
+    """torch tensors on one device (float64, as the numpy backend)."""
+
+    name = "torch"
+    is_numpy = False
+
+    def __init__(self, device: Any) -> None:
+        import torch
+
+        self.torch = torch
+        self.device = device
+        self.float64 = torch.float64
+        self.bool_ = torch.bool
+        self.matmul = torch.matmul
+        self.permute = torch.Tensor.permute
+        self.copy = torch.Tensor.clone
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {"device": str(self.device)}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        import torch
+
+        self.__init__(torch.device(state["device"]))
+
+    def _dtype(self, dtype: Any) -> Any:
+        if dtype is None or isinstance(dtype, self.torch.dtype):
+            return dtype
+        return getattr(self.torch, np.dtype(dtype).name)
+
+    def asarray(self, a: Any, dtype: Any = None) -> Any:
+        if isinstance(a, np.ndarray) and not a.flags.writeable:
+            a = a.copy()  # torch warns on read-only numpy memory
+        return self.torch.as_tensor(a, dtype=self._dtype(dtype), device=self.device)
+
+    def index(self, a: Any) -> Any:
+        if isinstance(a, np.ndarray):
+            return self.torch.as_tensor(a, dtype=self.torch.long, device=self.device)
+        return a
+
+    @staticmethod
+    def to_numpy(a: Any) -> np.ndarray:
+        return a.detach().cpu().numpy() if hasattr(a, "detach") else np.asarray(a)
+
+    def zeros(self, shape: Any, dtype: Any = float) -> Any:
+        return self.torch.zeros(shape, dtype=self._dtype(dtype), device=self.device)
+
+    def empty(self, shape: Any, dtype: Any = float) -> Any:
+        return self.torch.empty(shape, dtype=self._dtype(dtype), device=self.device)
+
+    @staticmethod
+    def copyto(dst: Any, src: Any) -> None:
+        dst.copy_(src)
+
+    def gather_rows(self, src: Any, idx: Any, out: Any = None) -> Any:
+        return self.torch.index_select(src, 0, idx, out=out)
+
+    def min0(self, a: Any, axis: int, out: Any = None) -> Any:
+        m = self.torch.amin(a, dim=axis).clamp_(max=0.0)
+        if out is None:
+            return m
+        out.copy_(m)
+        return out
+
+    @staticmethod
+    def negate(m: Any) -> Any:
+        return m.neg_().add_(0.0)  # -0.0 + 0.0 = +0.0, as numpy's 0.0 - m
+
+    def any0(self, a: Any) -> np.ndarray:
+        return self.to_numpy(a.any(dim=0))
+
+    @staticmethod
+    def repeat_rows(a: Any, k: int) -> Any:
+        return a.repeat(k, 1)
+
+    @staticmethod
+    def repeat_cols(a: Any, k: int) -> Any:
+        return a.repeat(1, k)
+
+    def amin(self, a: Any) -> float:
+        return float(self.torch.amin(a)) if a.numel() else float("inf")
+
+    def amax(self, a: Any) -> float:
+        return float(self.torch.amax(a)) if a.numel() else float("-inf")
+
+    def total(self, a: Any) -> float:
+        return float(a.sum())
+
+    def within(self, U: Any, b: float) -> bool:
+        if not U.numel():
+            return True
+        lo, hi = self.torch.aminmax(U)
+        return bool(hi <= b) and bool(lo >= -b)  # NaN fails both
+
+    def any_reduceat(self, a: Any, starts: Any, agent_of: Any) -> Any:
+        n = len(starts)
+        acc = self.torch.zeros((n, a.shape[1]), dtype=self.torch.float64, device=self.device)
+        return acc.index_add_(0, agent_of, a.to(self.torch.float64)) > 0
+
+    def isfinite(self, a: Any) -> Any:
+        return self.torch.isfinite(a)
+
+    def float_copy(self, a: Any) -> Any:
+        return a.to(dtype=self.torch.float64, copy=True)
+
+    @staticmethod
+    def clip_(a: Any, b: float) -> None:
+        a.clamp_(-b, b)
+
+    def actions(self, actions: Any) -> Any:
+        """``actions`` as a real tensor on the device (a tensor elsewhere is moved)."""
+        torch = self.torch
+        try:
+            if isinstance(actions, torch.Tensor):
+                a = actions.detach().to(self.device)
+            else:
+                a = torch.as_tensor(np.asarray(actions), device=self.device)
+        except (TypeError, ValueError, RuntimeError):
+            raise ValidationError(f"actions are not numeric: {actions!r}") from None
+        if a.is_complex() or not (a.is_floating_point() or a.dtype in _TORCH_INTEGERS(torch)):
+            raise ValidationError(f"actions are not numeric (dtype {a.dtype})")
+        return a
+
+
+def _TORCH_INTEGERS(torch: Any) -> tuple[Any, ...]:
+    return (torch.bool, torch.uint8, torch.int8, torch.int16, torch.int32, torch.int64)
+
+
+def make_backend(backend: Any = "numpy", device: Any = None) -> NumpyBackend | TorchBackend:
+    """The array backend named ``backend`` on ``device``.
+
+    Parameters
+    ----------
+    backend : {"numpy", "torch"}
+    device : None, str or torch.device
+        numpy: None or ``"cpu"``. torch: any torch device (default ``"cpu"``); ``"cuda"``
+        needs ``torch.cuda.is_available()``.
+
+    Raises
+    ------
+    ValidationError
+        An unknown backend, a device other than the CPU for numpy, an unknown or unavailable
+        torch device, or torch not installed.
+    InputTypeError
+        A ``device`` that is neither a string nor a ``torch.device``.
+    """
+    if not isinstance(backend, str):
+        raise InputTypeError(f"backend must be one of {BACKENDS}; got {backend!r}")
+    if backend not in BACKENDS:
+        raise ValidationError(f"backend must be one of {BACKENDS}; got {backend!r}")
+    if backend == "numpy":
+        if device is not None and str(device) != "cpu":
+            raise ValidationError(
+                f"device={device!r}: the numpy backend runs on the CPU; use backend='torch' "
+                "for other devices"
+            )
+        return NumpyBackend()
+    try:
+        import torch
+    except ImportError:
+        raise ValidationError(
+            "backend='torch' needs torch: pip install 'posc_env[rl]' (or torch itself)"
+        ) from None
+    if device is None:
+        device = "cpu"
+    if not isinstance(device, (str, torch.device)):
+        raise InputTypeError(
+            f"device must be a string or a torch.device; got {type(device).__name__}"
+        )
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, ValueError) as exc:
+        raise ValidationError(f"device={device!r} is not a torch device: {exc}") from None
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ValidationError(f"device={device!r}: torch.cuda.is_available() is False here")
+    if dev.type not in ("cpu", "cuda"):
+        try:
+            torch.empty(1, device=dev)
+        except (RuntimeError, ValueError) as exc:
+            raise ValidationError(f"device={device!r} is not usable here: {exc}") from None
+    return TorchBackend(dev)
