@@ -169,3 +169,17 @@ def test_sparse_path_is_numpy_only():
     assert posc_env.vector_env(1, scenario=sc).engine.sparse_graphs
     with pytest.raises(ValidationError, match=r"sparse path .* runs on numpy only"):
         posc_env.vector_env(1, scenario=sc, backend="torch")
+
+
+def test_torchrl_env_on_the_torch_backend():
+    pytest.importorskip("torchrl")
+    from torchrl.envs.utils import check_env_specs
+
+    from posc_env.rl.torchrl import PoscTorchRLEnv
+
+    env = PoscTorchRLEnv(3, max_cycles=3, backend="torch")
+    assert not env.vector_env.backend.is_numpy and env.vector_env.backend.device.type == "cpu"
+    check_env_specs(env, seed=0, break_when_any_done="both")
+    td = env.rollout(7, break_when_any_done=False)  # across two automatic resets
+    assert td["next", "done"][0, :, 0].tolist() == [False, False, True] * 2 + [False]
+    assert td["type1", "observation"].dtype == torch.float32

@@ -80,6 +80,8 @@ def test_native_env_passes_check_env_specs(num_envs):
         {},
         {"observation": "output", "reference": "none", "disturbance": "none"},
         {"positivity": "terminate"},
+        {"backend": "torch"},  # the engine on torch tensors (issue 15)
+        {"backend": "torch", "positivity": "terminate", "reference": "none"},
     ],
 )
 def test_native_env_copy_matches_parallel_env(kwargs):
@@ -88,7 +90,9 @@ def test_native_env_copy_matches_parallel_env(kwargs):
     seed, steps, max_cycles = 7, 11, 4
     env = PoscTorchRLEnv(2, max_cycles=max_cycles, **kwargs)
     env.set_seed(seed)
-    pz = posc_env.parallel_env(max_cycles=max_cycles, **kwargs)
+    pz = posc_env.parallel_env(
+        max_cycles=max_cycles, **{k: v for k, v in kwargs.items() if k != "backend"}
+    )
     obs, _ = pz.reset(seed=seed)
     rng = np.random.default_rng(0)
     td = env.reset()

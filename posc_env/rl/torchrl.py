@@ -108,7 +108,11 @@ class PoscTorchRLEnv(EnvBase):
     num_envs : int
         Number of copies E (the env's ``batch_size`` is ``[num_envs]``).
     device : torch.device or str, optional
-        Where the tensors live (default CPU). The engine steps in numpy on the CPU.
+        Where the tensors live (default CPU).
+    backend : {"numpy", "torch"}
+        The engine's array backend. ``"numpy"`` (default): it steps in numpy on the CPU and
+        each step's arrays are converted. ``"torch"``: it steps on ``device`` and the
+        TensorDicts are built from its tensors, with no numpy round trip.
     **kwargs
         Keyword arguments of :func:`posc_env.vector_env` (those of
         :func:`posc_env.parallel_env`, except ``render_mode``).
@@ -123,12 +127,16 @@ class PoscTorchRLEnv(EnvBase):
 
     batch_locked = True
 
-    def __init__(self, num_envs: int = 1, *, device: Any = None, **kwargs: Any) -> None:
+    def __init__(
+        self, num_envs: int = 1, *, device: Any = None, backend: str = "numpy", **kwargs: Any
+    ) -> None:
         from posc_env.envs.vector import vector_env
 
         # "full" infos carry the true states, of which "state" is made (the TorchRL keys are the
         # same for any ``infos``).
-        venv = vector_env(num_envs, **{**kwargs, "infos": "full"})
+        on = {"backend": "torch", "device": device or "cpu"} if backend == "torch" else {}
+        venv = vector_env(num_envs, **{"backend": backend, **on, **kwargs, "infos": "full"})
+        self._torch = backend == "torch"
         super().__init__(device=device, batch_size=torch.Size([venv.num_envs]))
         self.vector_env = venv
         self.num_envs = E = venv.num_envs
@@ -189,7 +197,8 @@ class PoscTorchRLEnv(EnvBase):
         self.full_action_spec = Composite(act_spec, shape=(E,), device=self.device)
         self.full_reward_spec = Composite(rew_spec, shape=(E,), device=self.device)
         self.full_done_spec = Composite(done, shape=(E,), device=self.device)
-        self._actions = np.zeros((E, venv.N, venv.act_dim), dtype=np.float32)
+        self._actions = venv.backend.zeros((E, venv.N, venv.act_dim), np.float32)
+        self._where = torch.where if self._torch else np.where
         self._seed: int | None = None
         # Observations and infos of the episodes that the engine has already started (its
         # same-step auto-reset) and TorchRL has not yet reset: (mask of copies, obs, infos).
@@ -198,6 +207,8 @@ class PoscTorchRLEnv(EnvBase):
     # --- conversions ----------------------------------------------------------------------------
 
     def _to_tensor(self, a: np.ndarray, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+        if isinstance(a, torch.Tensor):  # the torch backend's: already on the device
+            return a.to(device=self.device, dtype=dtype)
         t = torch.from_numpy(np.require(a, requirements=["C", "W"])).to(dtype)
         return t if self.device is None or self.device.type == "cpu" else t.to(self.device)
 
@@ -240,6 +251,8 @@ class PoscTorchRLEnv(EnvBase):
         """``[x_1..x_N, w_1..w_N, y0, t]`` of every copy (``parallel_env().state()``)."""
         w = [obs[:, i, part] for i, part in enumerate(self._w_parts) if part is not None]
         parts = [infos["x"], *w, infos["y0"], infos["t"][:, None]]
+        if self._torch:
+            return torch.cat([p.to(obs.dtype) for p in parts], dim=1)
         return np.concatenate(parts, axis=1).astype(obs.dtype)
 
     # --- EnvBase ----------------------------------------------------------------------------------
@@ -279,15 +292,16 @@ class PoscTorchRLEnv(EnvBase):
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         actions = self._actions
         for g, idx, _, m in self._groups:
-            actions[:, idx, :m] = tensordict.get((g, "action")).detach().cpu().numpy()
+            a = tensordict.get((g, "action")).detach()
+            actions[:, idx, :m] = a if self._torch else a.cpu().numpy()
         obs, rewards, term, trunc, infos = self.vector_env.step(actions)
         if "final_obs" in infos:  # the engine has started new episodes in these copies
-            ended = infos["_final_obs"]
-            self._pending = (ended, obs, infos)
-            obs = np.where(ended[:, None, None], infos["final_obs"], obs)
+            ended, where = infos["_final_obs"], self._where
+            self._pending = (self.vector_env.backend.to_numpy(ended), obs, infos)
+            obs = where(ended[:, None, None], infos["final_obs"], obs)
             final = infos["final_info"]
             infos = {
-                key: np.where(ended.reshape(-1, *[1] * (final[key].ndim - 1)), final[key], v)
+                key: where(ended.reshape(-1, *[1] * (final[key].ndim - 1)), final[key], v)
                 for key, v in infos.items()
                 if key in ("e", "positivity_violation", "x", "y0", "t")
             }
