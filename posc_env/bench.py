@@ -15,7 +15,12 @@ Measures, each as the median of several timed repeats (the spread is reported to
 - ``vector_env``: agent-steps/s (copies x agents x steps per second) of
   :func:`posc_env.envs.vector.vector_env` for num_envs in {1, 64, 1024} and N in {8, 100, 1000}
   (the paper for N = 8, :func:`posc_env.scenarios.random` otherwise), with
-  random actions (pre-sampled pool) and with the batched reference controller in the loop.
+  random actions (pre-sampled pool) and with the batched reference controller in the loop;
+  at N = 8 x 1024 copies also the bare-product limit (:func:`bare_product`) and the step's
+  ratio to it, and the torch backend on the CPU beside numpy (ratio, same run).
+- ``--backend torch --device DEV``: only the vector_env rows on the torch backend on DEV
+  (N = 8 and 100; 1, 64, 1024 copies) with numpy beside them; where DEV is missing (no GPU for
+  ``cuda``) the run says so and writes a report with ``"skipped"`` and no rows.
 - ``design``: seconds to generate a random scenario and to design its controller, N in
   {8 (the paper), 100, 1000}; and the pipeline (scenario + design + a 1000-step closed-loop
   rollout of one copy with the batched reference policy) at N = 1000 and N = 10,000, with the
@@ -24,7 +29,7 @@ Measures, each as the median of several timed repeats (the spread is reported to
   resetting and stepping (10 steps) a one-copy vector_env on it, N in {250, 1000, 4000,
   10000}, and the ratio of the per-agent figures at 10,000 and 1000 (flat: about 1).
 - ``ppo``: stable-baselines3 PPO agent-steps/s (rollouts and updates) through
-  :func:`posc_env.rl.vecenv.sb3_vec_env` against :class:`posc_env.rl.sb3.SharedPolicyVecEnv` over
+  :class:`posc_env.rl.sb3.SharedPolicyVecEnv` over a vector_env against the same class over
   ParallelEnvs, same hyperparameters (needs the ``rl`` extra; skipped without it).
 
 BLAS runs single-threaded unless ``--blas-threads`` says otherwise (the script re-executes
@@ -259,6 +264,143 @@ def bench_vector(
     return out
 
 
+def _random_rate(venv: Any, budget: float, repeats: int, label: str) -> dict[str, Any]:
+    """Agent-steps/s of ``venv`` with random actions (a pre-sampled pool, on its device)."""
+    E, N = venv.num_envs, venv.N
+    rng = np.random.default_rng(0)
+    b = venv.action_bound
+    pool = [
+        venv.backend.asarray(rng.uniform(-b, b, size=(E, N, venv.act_dim)).astype(np.float32))
+        for _ in range(8)
+    ]
+    sync = _synchronise(venv)
+
+    def run() -> tuple[float, float]:
+        venv.reset(seed=0)
+        sync()
+        t0 = time.perf_counter()
+        k, _ = _timed_steps(lambda k: venv.step(pool[k % len(pool)]), budget, 3)
+        sync()
+        return k * E * N, time.perf_counter() - t0
+
+    _log(label)
+    return _repeat(run, repeats)
+
+
+def _synchronise(venv: Any) -> Callable[[], None]:
+    """Wait for the device's queued work (CUDA runs asynchronously); a no-op on the CPU."""
+    dev = venv.backend.device
+    if dev is not None and dev.type == "cuda":
+        import torch
+
+        return lambda: torch.cuda.synchronize(dev)
+    return lambda: None
+
+
+def bare_product(venv: Any, budget: float, repeats: int) -> dict[str, Any]:
+    """The bare-product limit of a batched step: a preallocated dense product of the stacked
+    one-step matrix of the whole state, ``(S + n0 N + n0) x (M + S + n0 N + n0)`` (inputs,
+    agents, generator, pattern), times the ``(., E)`` stacked state, in agent-steps/s (one
+    product = one step of E copies of N agents). Nothing else: no observation, reward, check
+    or bookkeeping."""
+    E, N = venv.num_envs, venv.N
+    state = venv.S + (venv.n0 * N if venv.config.reference == "generator" else 0) + venv.n0
+    rng = np.random.default_rng(0)
+    A = rng.uniform(size=(state, venv.M + state))
+    Z = rng.uniform(size=(venv.M + state, E))
+    out = np.empty((state, E))
+
+    def run() -> tuple[float, float]:
+        k, secs = _timed_steps(lambda k: np.matmul(A, Z, out=out), budget, 3)
+        return k * E * N, secs
+
+    _log(f"bare product {A.shape} @ {Z.shape}")
+    return _repeat(run, repeats)
+
+
+def bench_limit(budget: float, repeats: int, N: int = 8, E: int = 1024) -> list[dict[str, Any]]:
+    """vector_env at N x E against the bare-product limit (:func:`bare_product`) and the torch
+    backend on the CPU beside numpy, all in one run (issue 15: the step at >= 40 % of the
+    limit). The torch row is skipped without torch."""
+    venv = vector_env(E, scenario=_scenario(N), max_cycles=3000)
+    step = _random_rate(venv, budget, repeats, f"limit: vector_env N={N} num_envs={E}")
+    bare = bare_product(venv, budget, repeats)
+    rows = [
+        _row("vector_env", f"N={N} num_envs={E}: bare product of the stacked step", bare),
+        _ratio("vector_env", f"N={N} num_envs={E}: step / bare product", step, bare),
+    ]
+    try:
+        tvenv = vector_env(E, scenario=_scenario(N), max_cycles=3000, backend="torch")
+    except posc_env.ValidationError as exc:
+        _log(f"torch-CPU row skipped: {exc}")
+        return rows
+    import torch
+
+    torch.set_num_threads(1)
+    label = f"limit: vector_env N={N} num_envs={E}, torch on the CPU"
+    cpu = _random_rate(tvenv, budget, repeats, label)
+    rows += [
+        _row("vector_env", f"N={N} num_envs={E}, random actions, torch (cpu)", cpu),
+        _ratio("vector_env", f"N={N} num_envs={E}: torch (cpu) / numpy (same run)", cpu, step),
+    ]
+    return rows
+
+
+def _row(bench: str, config: str, r: dict[str, Any]) -> dict[str, Any]:
+    return {"bench": bench, "config": config, "unit": "agent-steps/s", **r}
+
+
+def _ratio(bench: str, config: str, a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
+    x = a["median"] / b["median"]
+    _log(f"{config}: {x:.3f}")
+    return {
+        "bench": bench,
+        "config": config,
+        "unit": "ratio",
+        "median": x,
+        "min": x,
+        "max": x,
+        "repeats": 1,
+    }
+
+
+def torch_skip_reason(device: str) -> str | None:
+    """Why ``--backend torch --device DEVICE`` cannot run here, or None if it can."""
+    try:
+        import torch
+    except ImportError:
+        return "torch is not installed (pip install 'posc_env[rl]'): the torch rows are skipped"
+    if str(device).startswith("cuda") and not torch.cuda.is_available():
+        return (
+            f"no GPU here (torch.cuda.is_available() is False): the torch rows on {device!r} "
+            "are skipped"
+        )
+    return None
+
+
+def bench_torch(device: str, budget: float, repeats: int, quick: bool) -> list[dict[str, Any]]:
+    """vector_env on the torch backend on ``device`` (N = 8 and 100; 1, 64, 1024 copies, or
+    1 and 4 with ``quick``), with the numpy rate of the largest size beside it (same run)."""
+    import torch
+
+    torch.set_num_threads(1)
+    rows = []
+    copies = [1, 4] if quick else [1, 64, 1024]
+    for N in [8, 20] if quick else [8, 100]:
+        sc = _scenario(N)
+        for E in copies:
+            venv = vector_env(E, scenario=sc, max_cycles=3000, backend="torch", device=device)
+            label = f"N={N} num_envs={E}, random actions, torch ({device})"
+            r = _random_rate(venv, budget, repeats, label)
+            rows.append({**_row("vector_env", label, r), "N": N, "num_envs": E})
+        base = _random_rate(
+            vector_env(E, scenario=sc, max_cycles=3000), budget, repeats, "numpy baseline"
+        )
+        rows.append(_row("vector_env", f"N={N} num_envs={E}, random actions, numpy", base))
+        rows.append(_ratio("vector_env", f"N={N} num_envs={E}: torch ({device}) / numpy", r, base))
+    return rows
+
+
 # --- design time, the N = 1000 pipeline, memory ---------------------------------------------------
 
 
@@ -399,14 +541,15 @@ def bench_ppo(
         from stable_baselines3 import PPO
 
         from posc_env.rl.sb3 import SharedPolicyVecEnv
-        from posc_env.rl.vecenv import sb3_vec_env
     except ImportError:  # pragma: no cover - needs the rl extra
         _log("stable-baselines3 not installed: PPO skipped")
         return []
     torch.set_num_threads(1)
     makers = {
-        "sb3_vec_env (vector_env)": lambda: sb3_vec_env(vector_env(copies, max_cycles=3000)),
-        "SharedPolicyVecEnv (ParallelEnv)": lambda: SharedPolicyVecEnv(
+        "SharedPolicyVecEnv (vector_env)": lambda: SharedPolicyVecEnv(
+            vector_env(copies, max_cycles=3000)
+        ),
+        "SharedPolicyVecEnv (ParallelEnvs)": lambda: SharedPolicyVecEnv(
             [posc_env.parallel_env(max_cycles=3000) for _ in range(copies)]
         ),
     }
@@ -655,6 +798,14 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     )
     parser.add_argument("--no-ppo", action="store_true", help="skip the PPO comparison")
     parser.add_argument(
+        "--backend",
+        choices=["numpy", "torch"],
+        default="numpy",
+        help="torch: run only the vector_env rows on the torch backend on --device (skipped, "
+        "with a message, where that device is missing)",
+    )
+    parser.add_argument("--device", default="cpu", help="the torch backend's device (--backend)")
+    parser.add_argument(
         "--no-integrations", action="store_true", help="skip the library-integration rows"
     )
     parser.add_argument(
@@ -673,6 +824,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         print(markdown(report["results"]))
         return report
     quick = args.quick
+    if args.backend == "torch":
+        return _torch_main(args, quick)
     repeats = args.repeats or (1 if quick else 5)
     budget = 0.05 if quick else 1.0
     t_start = time.perf_counter()
@@ -683,6 +836,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     sizes = [8, 20] if quick else [8, 100, 1000]
     rows += bench_design(sizes, 1 if quick else 3, designs)
     rows += bench_vector(sizes, [1, 4] if quick else [1, 64, 1024], budget, repeats, designs)
+    rows += bench_limit(budget, repeats, E=16 if quick else 1024)
     rows += bench_scaling(50, 500, 20) if quick else bench_scaling(1000, 10_000, 1000)
     rows += bench_memory([20, 40, 400] if quick else [250, 1000, 4000, 10_000])
     per_agent = {r["config"].split(",")[0]: r["median"] for r in rows if r["bench"] == "memory"}
@@ -723,6 +877,35 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(report, indent=2) + "\n")
     _log(f"wrote {out} ({report['seconds']:.0f} s)")
+    return report
+
+
+def _torch_main(args: Any, quick: bool) -> dict[str, Any]:
+    """``--backend torch``: the torch rows only, or a report that says why they were skipped."""
+    repeats = args.repeats or (1 if quick else 5)
+    budget = 0.05 if quick else 1.0
+    t_start = time.perf_counter()
+    reason = torch_skip_reason(args.device)
+    rows = [] if reason else bench_torch(args.device, budget, repeats, quick)
+    if reason:
+        _log(reason)
+        print(reason)
+    report = {
+        "quick": quick,
+        "backend": "torch",
+        "device": args.device,
+        "skipped": reason,
+        "seconds": time.perf_counter() - t_start,
+        "machine": _machine(),
+        "results": rows,
+    }
+    if rows:
+        print(table(rows))
+    name = f"torch-{args.device.replace(':', '')}"
+    out = Path(args.out or f"runs/bench/{name}{'-quick' if quick else ''}.json")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(report, indent=2) + "\n")
+    _log(f"wrote {out}")
     return report
 
 

@@ -48,3 +48,34 @@ def test_no_reexec_when_the_threads_are_set(monkeypatch):
     monkeypatch.setenv("OPENBLAS_NUM_THREADS", "1")
     assert threads.limit_blas_threads("posc_env.bench", []) is None
     assert threads.limit_blas_threads("posc_env.bench", ["--blas-threads", "default"]) is None
+
+
+def test_torch_backend_bench_is_skipped_with_a_message_without_the_device(
+    tmp_path, monkeypatch, capsys
+):
+    torch = pytest.importorskip("torch")
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    monkeypatch.chdir(tmp_path)
+    report = bench.main(["--backend", "torch", "--device", "cuda", "--quick"])
+    assert report["results"] == []
+    assert report["skipped"].startswith("no GPU here (torch.cuda.is_available() is False)")
+    assert "the torch rows on 'cuda' are skipped" in capsys.readouterr().out
+    written = json.loads((tmp_path / "runs" / "bench" / "torch-cuda-quick.json").read_text())
+    assert written["skipped"] == report["skipped"]
+
+
+def test_torch_missing_skips_the_torch_rows(monkeypatch):
+    monkeypatch.setitem(sys.modules, "torch", None)
+    assert bench.torch_skip_reason("cpu").startswith("torch is not installed")
+
+
+def test_torch_cpu_rows_and_the_bare_product_limit(tmp_path, monkeypatch):
+    pytest.importorskip("torch")
+    monkeypatch.chdir(tmp_path)
+    report = bench.main(["--backend", "torch", "--device", "cpu", "--quick"])
+    configs = [r["config"] for r in report["results"]]
+    assert "N=8 num_envs=4, random actions, torch (cpu)" in configs
+    assert "N=8 num_envs=4: torch (cpu) / numpy" in configs
+    rows = {r["config"]: r for r in bench.bench_limit(0.0, 1, E=8)}
+    assert rows["N=8 num_envs=8: step / bare product"]["median"] > 0
+    assert rows["N=8 num_envs=8: torch (cpu) / numpy (same run)"]["median"] > 0
