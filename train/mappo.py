@@ -61,9 +61,10 @@ class Args:
     """'monitor' (penalise negative states in the reward) or 'terminate' (end the episode)"""
     disturbance: str = "mixed"
     """'none', 'abs_sin' (d = |sin(0.01 t)|) or 'mixed' (half the copies each)"""
-    total_timesteps: int = 1_179_648
+    total_timesteps: int = 786_432
     """agent-steps to train for (each env step of a copy counts 8, one per agent), rounded up
-    to whole batches (default: 72 batches of 32 x 64 x 8 = 16,384; about 4 minutes on 2 cores)"""
+    to whole batches (default: 48 batches of 32 x 64 x 8 = 16,384; 2-4 minutes on 2 loaded
+    cores)"""
     num_envs: int = 32
     """env copies stepped together (two batched envs of num_envs / 2 with 'mixed')"""
     rollout_steps: int = 64
@@ -72,8 +73,8 @@ class Args:
     """env-steps per minibatch (all agents of each)"""
     n_epochs: int = 10
     """epochs over each batch"""
-    learning_rate: float = 3e-4
-    """Adam learning rate"""
+    learning_rate: float = 1e-3
+    """Adam learning rate (1e-3 reached 2.0e3 against 8.8e3 for 3e-4 at 327,680 agent-steps)"""
     gamma: float = 0.95
     """discount factor"""
     gae_lambda: float = 0.95

@@ -246,12 +246,29 @@ def save_checkpoint(
     return cfg
 
 
+def _numpy_net(actor: Any) -> tuple[Array, Array, list[tuple[Array, Array]], float]:
+    """The deterministic path of a policy of :func:`make_networks` as numpy arrays: the
+    standardisation, the shared MLP's layers (tanh between them) and the action scale."""
+    net = actor.module[0].module  # Standardize, MultiAgentMLP, NormalParamExtractor
+    norm, mlp = net[0], net[1]
+    params = dict(mlp.named_parameters())
+    layers = sorted({int(k.split(".")[1]) for k in params})
+    as_np = lambda t: t.detach().cpu().numpy().astype(np.float64)  # noqa: E731
+    weights = [
+        (as_np(params[f"params.{i}.weight"]), as_np(params[f"params.{i}.bias"])) for i in layers
+    ]
+    high = float(actor.module[1].distribution_kwargs["high"])
+    return as_np(norm.loc), as_np(norm.scale), weights, high
+
+
 class MarlPolicy:
     """A trained MAPPO/IPPO policy as a dict-API policy (SB3's ``predict``, as
     :class:`posc_env.policies.PolicyPredictor`).
 
-    ``deterministic=True`` acts with the tanh of the Gaussian's mean (TorchRL's deterministic
-    exploration type); otherwise it samples.
+    ``deterministic=True`` acts with the tanh of the Gaussian's mean, TorchRL's deterministic
+    sample of the ``TanhNormal``, computed from the same weights in numpy (the TorchRL modules
+    cost ~10 ms a call on one env's observations; tests check that both agree); otherwise it
+    samples through the TorchRL modules.
     """
 
     def __init__(self, actors: Mapping[str, Any], layout: MarlLayout) -> None:
@@ -259,6 +276,17 @@ class MarlPolicy:
         self.layout = layout
         self.module = TensorDictSequential(*self.actors.values())
         self.agents = [a for _, agents, _, _ in layout.groups for a in agents]
+        self._numpy = {g: _numpy_net(a) for g, a in self.actors.items()}
+
+    def _deterministic(self, g: str, obs: Array) -> Array:
+        loc, scale, layers, high = self._numpy[g]
+        x = np.clip((obs - loc) / scale, -10.0, 10.0)
+        for i, (w, b) in enumerate(layers):
+            x = x @ w.T + b
+            if i < len(layers) - 1:
+                x = np.tanh(x)
+        m = x.shape[-1] // 2  # NormalParamExtractor: loc, then scale
+        return high * np.tanh(x[..., :m])
 
     def predict(
         self,
@@ -278,25 +306,26 @@ class MarlPolicy:
         unknown = [a for a in observation if a not in set(self.agents)]
         if unknown:
             raise ValidationError(f"observations: unknown agent(s) {unknown}")
-        td = TensorDict(
-            {
-                g: TensorDict(
-                    observation=torch.as_tensor(
-                        np.stack([np.asarray(observation[a], dtype=np.float32) for a in agents])
-                    ),
-                    batch_size=(len(agents),),
-                )
-                for g, agents, _, _ in self.layout.groups
-            },
-            batch_size=(),
-        )
-        kind = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
-        with torch.no_grad(), set_exploration_type(kind):
-            td = self.module(td)
+        obs = {
+            g: np.stack([np.asarray(observation[a], dtype=np.float32) for a in agents])
+            for g, agents, _, _ in self.layout.groups
+        }
+        if deterministic:
+            acts = {g: self._deterministic(g, o.astype(np.float64)) for g, o in obs.items()}
+        else:
+            td = TensorDict(
+                {
+                    g: TensorDict(observation=torch.as_tensor(o), batch_size=o.shape[:1])
+                    for g, o in obs.items()
+                },
+                batch_size=(),
+            )
+            with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
+                td = self.module(td)
+            acts = {g: td.get((g, "action")).numpy().astype(np.float64) for g in obs}
         out = {}
         for g, agents, _, _ in self.layout.groups:
-            act = td.get((g, "action")).numpy().astype(np.float64)
-            out.update({a: act[j] for j, a in enumerate(agents)})
+            out.update({a: acts[g][j] for j, a in enumerate(agents)})
         return out, None
 
     def __call__(self, observation: Mapping[str, Any]) -> dict[str, Array]:
@@ -392,6 +421,8 @@ def load_checkpoint(path: str | Path, env: Any = None) -> MarlPolicy:
             f"env has {layout.record()} (wrong env layout)"
         )
     check_action_scale(scale, base)
+    if not (path / WEIGHTS_FILE).is_file():
+        raise ValidationError(f"{path / WEIGHTS_FILE}: file not found")
     _check_file(path, WEIGHTS_FILE, cfg["files"], cfg_file)
     actors, crit = make_networks(layout, cfg["critic"], int(cfg["net_width"]), scale)
     _load_weights(path / WEIGHTS_FILE, actors, crit)
