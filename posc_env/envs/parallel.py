@@ -12,6 +12,7 @@ from posc_env.errors import ValidationError
 from posc_env.model.scenario import Scenario
 from posc_env.model.topology import Schedule
 from posc_env.sim import EnvConfig, Simulator, make_config
+from posc_env.sim.config import ACTION_BOUND
 from posc_env.validation import Array, check_choice
 
 RENDER_MODES = ("human", "rgb_array")
@@ -46,8 +47,12 @@ class PositiveConsensusEnv(ParallelEnv):
     ## Action Space
 
     Agent i: ``Box(-action_bound, action_bound, (m_i,), float32)``, the input ``u_i``. The
-    default bound 1e3 is about five times the largest input the reference controller uses on
-    the paper's scenario over 300 s. Finite actions outside the box are clipped and flagged with
+    default bound 300 is about twice the largest input the reference controller uses on any
+    shipped config (141.8: the sampled design at the default ``dt = 0.1`` s; 40.1 on
+    ``bench-v0`` and the suite's tasks; :data:`posc_env.sim.config.ACTION_BOUND`), so it clips
+    none of them, and libraries that rescale a policy's [-1, 1] outputs onto the box (RLlib,
+    Tianshou) start an untrained policy at inputs within a few times the reference's, not
+    ±1000. Finite actions outside the box are clipped and flagged with
     ``infos[agent]["action_clipped"]``; a NaN or infinite action raises ``ValueError``.
 
     ## Observation Space
@@ -116,7 +121,7 @@ class PositiveConsensusEnv(ParallelEnv):
     ```python
     posc_env.parallel_env(scenario="paper", dt=0.1, max_cycles=3000, disturbance=None,
                           observation="state", reference="generator", positivity="monitor",
-                          positivity_weight=100.0, positivity_tol=1e-9, action_bound=1e3,
+                          positivity_weight=100.0, positivity_tol=1e-9, action_bound=300.0,
                           infos="default", agent_names="index", obs_dtype="float32",
                           render_mode=None)
     ```
@@ -176,7 +181,7 @@ class PositiveConsensusEnv(ParallelEnv):
         positivity: str = "monitor",
         positivity_weight: float = 100.0,
         positivity_tol: float = 1e-9,
-        action_bound: float = 1e3,
+        action_bound: float = ACTION_BOUND,
         infos: str = "default",
         agent_names: str = "index",
         obs_dtype: str = "float32",

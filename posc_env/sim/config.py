@@ -23,6 +23,7 @@ from posc_env.model.scenario import Scenario
 from posc_env.validation import check_choice, check_integer, check_positive_scalar
 
 __all__ = [
+    "ACTION_BOUND",
     "MAX_CYCLES",
     "MAX_PATTERN_GROWTH",
     "MAX_PIECES_PER_STEP",
@@ -41,6 +42,14 @@ MAX_PATTERN_GROWTH = 1e100
 #: float32 observations: the largest magnitude that is still finite in float32, with a margin
 #: of 1e3 for the neighbour sums (N terms) and the outputs (C x).
 FLOAT32_SAFE = float(np.finfo(np.float32).max) / 1e3
+
+#: The default ``action_bound``: about twice the largest input the reference controller uses on
+#: any shipped config -- 141.8 with the sampled design at the default ``dt = 0.1`` s (its kick
+#: at t = 0), 40.1 on ``bench-v0`` and every task of posc-suite-v0 (44.1 on bench-v0's ±30 %
+#: perturbed plants, state feedback), 36.9 with the continuous designs -- so it clips no
+#: reference input, while RLlib's and Tianshou's rescaling of an untrained policy's [-1, 1]
+#: outputs onto the box gives inputs within a few times the reference's instead of ±1000.
+ACTION_BOUND = 300.0
 
 OBSERVATIONS = ("state", "output")
 REFERENCES = ("generator", "none")
@@ -146,7 +155,7 @@ def make_config(
     positivity: str = "monitor",
     positivity_weight: float = 100.0,
     positivity_tol: float = 1e-9,
-    action_bound: float = 1e3,
+    action_bound: float = ACTION_BOUND,
     infos: str = "default",
     agent_names: str = "index",
     obs_dtype: str = "float32",
