@@ -14,53 +14,20 @@ from __future__ import annotations
 import json
 import os
 import socket
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from venvs import REPO, venv_python
+from venvs import run as _run
 
-REPO = Path(__file__).resolve().parent.parent
 VENV = REPO / "runs" / "venv-rllib"
 PROBE = "import ray, ray.rllib, stable_baselines3, posc_env.rl.rllib"
-
-
-def _run(cmd: list[str], timeout: float, **kw) -> subprocess.CompletedProcess:
-    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, **kw)
-
-
-def _works(python: Path) -> bool:
-    try:
-        return python.exists() and _run([str(python), "-c", PROBE], 120, cwd=REPO).returncode == 0
-    except subprocess.TimeoutExpired:
-        return False
 
 
 @pytest.fixture(scope="session")
 def rllib_python() -> Path:
     """A Python with the rllib extra (and this checkout) installed."""
-    given = os.environ.get("POSC_RLLIB_PYTHON")
-    if given:
-        if not _works(Path(given)):
-            pytest.fail(f"POSC_RLLIB_PYTHON={given} cannot run {PROBE!r}")
-        return Path(given)
-    python = VENV / "bin" / "python"
-    if _works(python):
-        return python
-    steps = [
-        [sys.executable, "-m", "venv", "--clear", str(VENV)],
-        [str(python), "-m", "pip", "install", "-q", "torch==2.13.0", "-e", ".[rllib]"],
-    ]
-    for cmd in steps:
-        try:
-            res = _run(cmd, 1800, cwd=REPO)
-        except subprocess.TimeoutExpired:
-            pytest.skip(f"building {VENV} timed out: {' '.join(cmd)}")
-        if res.returncode != 0:
-            pytest.skip(f"cannot build {VENV} ({' '.join(cmd)}): {res.stderr[-2000:]}")
-    if not _works(python):
-        pytest.skip(f"{VENV} was built but cannot run {PROBE!r}")
-    return python
+    return venv_python(VENV, ["torch==2.13.0", "-e", ".[rllib]"], PROBE, "POSC_RLLIB_PYTHON")
 
 
 def _free_port() -> int:
