@@ -461,14 +461,18 @@ def tune(args: Args, argv: list[str] | None = None) -> dict[str, Any]:
 
 
 def score_checkpoints(args: Args, folders: list[str]) -> dict[str, float]:
-    """Each checkpoint folder's objective value (printed), and their mean."""
+    """Each checkpoint folder's objective value (printed), and their mean (residual
+    checkpoints through :func:`posc_env.rl.residual.load_residual`)."""
+    from posc_env.rl.residual import load_residual
     from posc_env.rl.sb3 import load_checkpoint
 
     env = common.resolved_env(script(args.algo).Args())
     out = {}
     for folder in folders:
+        cfg = json.loads((Path(folder) / "config.json").read_text())
+        load = load_residual if cfg.get("args", {}).get("residual") else load_checkpoint
         value, per = objective(
-            lambda e, f=folder: load_checkpoint(f, e), env, args.eval_episodes, args.eval_seed
+            lambda e, f=folder, load=load: load(f, e), env, args.eval_episodes, args.eval_seed
         )
         out[folder] = value
         print(f"{folder}: {value:.6g} (d = 0: {per['none']:.6g}, |sin|: {per['abs_sin']:.6g})")
