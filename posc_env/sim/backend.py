@@ -112,6 +112,7 @@ class NumpyBackend:
         return np.logical_or.reduceat(a, starts, axis=0)
 
     isfinite = staticmethod(np.isfinite)
+    concat = staticmethod(np.concatenate)
 
     @staticmethod
     def float_copy(a: np.ndarray) -> np.ndarray:
@@ -225,6 +226,9 @@ class TorchBackend:
 
     def isfinite(self, a: Any) -> Any:
         return self.torch.isfinite(a)
+
+    def concat(self, arrays: Any) -> Any:
+        return self.torch.cat(arrays)
 
     def float_copy(self, a: Any) -> Any:
         return a.to(dtype=self.torch.float64, copy=True)

@@ -167,6 +167,8 @@ class Simulator:
         self._np_randoms: list[np.random.Generator | None] = [None] * E
         self._np_random_seeds: list[Any] = [None] * E
         self.ready = False
+        self._wcol: Any = None  # the generator column shared by all copies (_share_pattern)
+        self._w_stale = False
         if not be.is_numpy:
             self._to_device(be)
 
@@ -271,16 +273,30 @@ class Simulator:
         for key in ("u", "u2"):
             inputs[self._sl[key]] = 1
         unread_inputs = np.cumsum(inputs)[used[1:] - 1] - np.cumsum(inputs)[used[:-1]] > 0
-        cuts = np.flatnonzero((np.diff(used) * self.num_envs > STAGE_GAP) | unread_inputs) + 1
+        cut = (np.diff(used) * self.num_envs > STAGE_GAP) | unread_inputs
+        # The generator rows (W, C0 w) are a span of their own where copies can share one
+        # generator column (_share_pattern): that span is then filled from the column.
+        gen_lo = self._sl["w"].start if self._gen else r
+        gen_hi = self._sl["c0w"].stop if self._gen else r
+        if self._gen and not self._fused:
+            for edge in (gen_lo, gen_hi):
+                cut |= (used[1:] >= edge) & (used[:-1] < edge)
+        cuts = np.flatnonzero(cut) + 1
         bounds = zip(np.r_[0, cuts], np.r_[cuts, len(used)], strict=True)
         stage_of = np.full(zero + 1, -1, dtype=np.intp)
         self._stage_runs = []
+        self._stage_gen: list[tuple[slice, slice]] = []  # the generator spans: (column, stage)
         n_used = 0
         for a, b in bounds:
             lo, hi = int(used[a]), int(used[b - 1]) + 1
             stage_of[lo:hi] = n_used + np.arange(hi - lo)
-            self._stage_runs.append((slice(lo, hi), slice(n_used, n_used + hi - lo)))
+            run = (slice(lo, hi), slice(n_used, n_used + hi - lo))
+            self._stage_runs.append(run)
+            if gen_lo <= lo and hi <= gen_hi:
+                self._stage_gen.append((slice(lo - gen_lo, hi - gen_lo), run[1]))
             n_used += hi - lo
+        self._stage_rest = [run for run in self._stage_runs if run[0].stop <= gen_lo or
+                            run[0].start >= gen_hi]  # fmt: skip
         stage_of[deg:] = n_used + np.arange(N + 1)
         self._gidx = stage_of[gidx.ravel()]
         self._stage = np.zeros((n_used + N + 1, self.num_envs), dtype=lay.dtype)
@@ -463,6 +479,7 @@ class Simulator:
         be = self.backend
         self._Z = be.zeros((self._n_rows, E))
         self._x0 = self._Z[self._sl["x0"]] if self._fused else be.empty((self.n0, E))
+        self._wcol = None
         self._k = np.zeros(E, dtype=np.int64)
         self._graph = np.zeros(E, dtype=np.intp)
         self._next = np.zeros(E)
@@ -481,6 +498,7 @@ class Simulator:
         Z = self._zpool.take()  # results returned so far are views of the old one
         be.copyto(Z, self._Z)
         self._Z = Z
+        self._generator_rows()
         if self._fused:
             self._x0 = Z[self._sl["x0"]]
         self._clipped = be.copy(self._clipped)
@@ -530,12 +548,36 @@ class Simulator:
 
     def _share_pattern(self) -> None:
         """Keep one pattern state column while every copy has the same one (copies in step
-        from one initial pattern state: the common case), and step it alone."""
+        from one initial pattern state: the common case), and step it alone; likewise one
+        generator column ``W`` while all copies also share their schedule (the same graphs),
+        whose rows in ``Z`` are then written only when read (:meth:`_generator_rows`)."""
         x0 = self._x0
-        if self._fused or self._sync is None or x0.shape[1] == 1:
+        self._wcol = None
+        if self._fused or self._sync is None:
             return
-        if bool((x0 == x0[:, :1]).all()):
-            self._x0 = self.backend.copy(x0[:, :1])
+        be = self.backend
+        if x0.shape[1] > 1 and bool((x0 == x0[:, :1]).all()):
+            self._x0 = be.copy(x0[:, :1])
+        self._wcol = None
+        if self._gen and self._shared_schedule and self.num_envs > 1:
+            W = self._Z[self._sl["w"]]
+            if bool((W == W[:, :1]).all()):
+                self._wcol = be.copy(W[:, :1])  # (n0 N, 1); Z's rows are valid now
+                self._c0col = None
+                self._w_stale = False
+
+    def _gencol(self) -> Array:
+        """The shared ``[W; C0 w]`` column (the rows of ``Z``'s generator span)."""
+        return self.backend.concat([self._wcol, self._c0col])
+
+    def _generator_rows(self) -> None:
+        """Write the shared generator column (and ``C0 w``) into every copy's rows of ``Z``
+        if they are behind (a no-op when copies do not share it)."""
+        if self._wcol is not None and self._w_stale:
+            copyto, Z, sl = self.backend.copyto, self._Z, self._sl
+            copyto(Z[sl["w"]], self._wcol)
+            copyto(Z[sl["c0w"]], self._c0col)
+            self._w_stale = False
 
     def _w3(self, Z: Array) -> Array:
         """The generator block of ``Z`` as a (n0, N, E) view."""
@@ -795,12 +837,21 @@ class Simulator:
             nxt = float(self._next[0])
             if fused and nxt > end + tol:  # the fused product did it all
                 return
-            W = self._w3(Zo)
-            Wn = self._w3(Z)
-            if nxt >= end - tol:
+            if self._wcol is not None:  # one column for all copies; Z's rows written on demand
+                W = self._wcol.reshape(self.n0, self.N, 1)
+                if nxt >= end - tol:
+                    W = self._apply_generator(W, int(self._graph[0]), h)
+                else:
+                    for g, s in self._pieces(self._sched[0], t):
+                        W = self._apply_generator(W, g, s)
+                self._wcol = W.reshape(-1, 1)
+                self._w_stale = True
+            elif nxt >= end - tol:
+                W, Wn = self._w3(Zo), self._w3(Z)
                 if not fused:
                     self._apply_generator(W, int(self._graph[0]), h, out=Wn)
             else:
+                W, Wn = self._w3(Zo), self._w3(Z)
                 for g, s in self._pieces(self._sched[0], t):
                     W = self._apply_generator(W, g, s)
                 Wn[...] = W
@@ -891,7 +942,10 @@ class Simulator:
                 for Cg, xs, ys in self._output_products:
                     matmul(Cg, Z[xs], out=Z[ys])
             y0 = self._C0 @ self._x0  # (l, E), or (l, 1) when shared
-            if self._gen:
+            if self._wcol is not None:  # shared by all copies: Z's rows written on demand
+                self._c0col = (self._C0 @ self._wcol.reshape(self.n0, N)).reshape(l * N, 1)
+                self._w_stale = True
+            elif self._gen:
                 w2 = Z[sl["w"]].reshape(self.n0, -1)
                 matmul(self._C0, w2, out=Z[sl["c0w"]].reshape(l, -1))
         if uniform:  # (the fused product wrote the neighbour terms already)
@@ -936,8 +990,15 @@ class Simulator:
         # Within range: the observations cast without overflow.
         stage = self._stage
         copyto = be.copyto
-        for rows, srows in self._stage_runs:
-            copyto(stage[srows], Z[rows])
+        if self._wcol is None:
+            for rows, srows in self._stage_runs:
+                copyto(stage[srows], Z[rows])
+        else:  # the generator rows from the shared column, broadcast to every copy
+            for rows, srows in self._stage_rest:
+                copyto(stage[srows], Z[rows])
+            col = self._gencol()
+            for rows, srows in self._stage_gen:
+                copyto(stage[srows], col[rows])
         if not uniform:
             stage[self._stage_deg] = self._deg[:, be.index(graphs)]
             self._stage_graph = None
@@ -1058,7 +1119,7 @@ class Simulator:
         X, _, _, y0, _ = self._last
         parts = [X[:, copy]]
         if self._gen:
-            parts.append(self._w3(self._Z)[:, :, copy].T.ravel())
+            parts.append(self._w3(self.features())[:, :, copy].T.ravel())
         parts += [y0[:, min(copy, y0.shape[1] - 1)], [float(self._k[copy]) * self.dt]]
         return np.concatenate(parts).astype(self.layout.dtype)
 
@@ -1071,4 +1132,5 @@ class Simulator:
         """The internal (rows, E) array of the last step: state, input, generator, outputs,
         ``C0 w_i`` and neighbour terms as rows (:meth:`feature_rows`); adapters and the shield
         read their own rows from it. Read only (it is the simulator's own state)."""
+        self._generator_rows()
         return self._Z
