@@ -169,6 +169,7 @@ class Simulator:
         self.ready = False
         self._wcol: Any = None  # the generator column shared by all copies (_share_pattern)
         self._w_stale = False
+        self._negative = False  # whether the last step had a negative state (_observe)
         if not be.is_numpy:
             self._to_device(be)
 
@@ -969,19 +970,27 @@ class Simulator:
             r = err * err
         else:
             r = (err * err).reshape(N, l, E).sum(1)
-        lo = be.amin(X)
+        if self._negative:  # negative states last step: the agent minima first, and from
+            m = self._most_negative(X)  # them min(0, min x), as good as min x for the checks
+            lo = be.amin(m)
+        else:
+            m, lo = None, be.amin(X)
         if lo >= 0.0:
             viol = self._zero_ne
             dead = self._no_dead
+            self._negative = False
         else:
-            m = self._most_negative(X)  # -v_i
+            self._negative = True
+            if m is None:
+                m = self._most_negative(X)  # -v_i
             v2 = m * m
             viol = be.negate(m)  # v_i = max(-min x, 0), +0.0 where none
             if self.config.positivity == "terminate":
                 dead = be.any0(viol > self.config.positivity_tol)
             else:
                 dead = self._no_dead
-            v2 *= self.config.positivity_weight
+            if self.config.positivity_weight != 1.0:  # (x * 1.0 is x)
+                v2 *= self.config.positivity_weight
             r += v2
         r *= -self.dt  # bitwise -(|e|^2 + weight v^2) dt, as the ParallelEnv
         lim = self._finite_limit
