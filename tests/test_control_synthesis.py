@@ -9,7 +9,7 @@ from posc_env.control import (
     design,
     frequency_sweep_gain,
     lemma1_bound,
-    paper_design,
+    published_design,
     theorem1,
     theorem2,
     tracking_loop,
@@ -34,8 +34,8 @@ def designs(sc):
     return {
         ("designed", "output"): design(sc, feedback="output"),
         ("designed", "state"): design(sc, feedback="state"),
-        ("paper", "output"): paper_design(sc, feedback="output"),
-        ("paper", "state"): paper_design(sc, feedback="state"),
+        ("published", "output"): published_design(sc, feedback="output"),
+        ("published", "state"): published_design(sc, feedback="state"),
     }
 
 
@@ -87,8 +87,8 @@ def test_corollary1_reproduces_published_k1(sc):
 
 
 def test_paper_gains_verify(sc, designs):
-    d = designs[("paper", "output")]
-    assert d.source == "paper"
+    d = designs[("published", "output")]
+    assert d.source == "published"
     gains = {n: d.agents[n].certificate.l2_gain for n in REPS}
     np.testing.assert_allclose(
         [gains[n] for n in REPS], [11 / 9, 2.0, 3.0], rtol=1e-9
@@ -98,10 +98,10 @@ def test_paper_gains_verify(sc, designs):
     c5 = d.agents["agent_5"].certificate
     assert c5.margins["Q_lmi"] < 0
     assert any("does not satisfy the matrix inequality of Theorem 2" in s for s in c5.notes)
-    assert designs[("paper", "state")].agents["agent_5"].K3 is None
+    assert designs[("published", "state")].agents["agent_5"].K3 is None
 
 
-@pytest.mark.parametrize("source", ["designed", "paper"])
+@pytest.mark.parametrize("source", ["designed", "published"])
 def test_output_loop_gain_at_least_state_loop_gain(designs, source):
     out, st = designs[(source, "output")], designs[(source, "state")]
     for n in REPS:
@@ -111,7 +111,7 @@ def test_output_loop_gain_at_least_state_loop_gain(designs, source):
 
 
 @pytest.mark.parametrize(
-    "key", [("designed", "output"), ("designed", "state"), ("paper", "output")]
+    "key", [("designed", "output"), ("designed", "state"), ("published", "output")]
 )
 def test_zero_frequency_gain_is_the_sweep_peak(sc, designs, key):
     d = designs[key]
@@ -245,7 +245,9 @@ def test_bad_arguments(sc):
     with pytest.raises(ValueError, match=r"feedback must be one of 'output', 'state'"):
         design(sc, feedback="observer")
     with pytest.raises(DesignError, match=r"scenario 'custom' carries no published gains"):
-        paper_design(sc.replace(published=None, name="custom", graphs=[g.edges for g in sc.graphs]))
+        published_design(
+            sc.replace(published=None, name="custom", graphs=[g.edges for g in sc.graphs])
+        )
 
 
 def test_max_sampling_period_bounds_the_positive_sampled_loop():

@@ -25,7 +25,7 @@ def designed(request):
 
 @pytest.fixture(scope="module")
 def published():
-    return reproduce("paper", "output", horizon=300.0, seed=0)
+    return reproduce("published", "output", horizon=300.0, seed=0)
 
 
 def test_designed_gains_positive(designed):
@@ -65,7 +65,7 @@ def test_published_gains(published):
     """Positive and within gamma too, but the rounded X, U of agents 1, 2, 7 leave a steady
     relative tracking error of a few 1e-5 on the growing pattern."""
     m = published.metrics
-    assert m["gains"] == "paper" and m["mu"] == 3.0 and m["gamma"] == GAMMA
+    assert m["gains"] == "published" and m["mu"] == 3.0 and m["gamma"] == GAMMA
     for key in ("undisturbed", "disturbed"):
         assert m["runs"][key]["min_state"] >= 0.0
     r = published.undisturbed.rollout
@@ -161,7 +161,7 @@ def test_cli_writes_metrics_and_figures(tmp_path, capsys):
     rc = main(["--out", str(tmp_path / "o2"), "--horizon", "1", "--seed", "3", "--quiet"])
     m2 = json.loads((tmp_path / "o2" / "metrics.json").read_text())
     assert m2["x0"]["agent_2"] == m["x0"]["agent_2"]
-    assert m2["gains"] == "paper" and m2["feedback"] == "output"  # the defaults
+    assert m2["gains"] == "published" and m2["feedback"] == "output"  # the defaults
 
 
 @pytest.mark.parametrize(

@@ -57,9 +57,9 @@ def test_state_feedback_needs_state_observations(design_state, design_out):
 
 def test_bad_gains_and_feedback(scenario, design_out, design_state):
     env = posc_env.parallel_env(infos="full")
-    with pytest.raises(ValidationError, match=r"gains must be one of 'designed', 'paper'"):
-        ReferencePolicy(env, "published")
-    with pytest.raises(ValidationError, match=r"gains must be 'designed', 'paper' or a Design"):
+    with pytest.raises(ValidationError, match=r"gains must be one of 'designed', 'published'"):
+        ReferencePolicy(env, "paper")
+    with pytest.raises(ValidationError, match=r"gains must be 'designed', 'published' or a Design"):
         ReferencePolicy(env, 3)
     with pytest.raises(ValidationError, match=r"feedback must be one of 'output', 'state'"):
         ReferencePolicy(env, design_out, feedback="observer")
@@ -234,7 +234,7 @@ def test_predict_is_fast(design_out):
     assert per_call < 5e-4, f"{per_call * 1e6:.0f} µs per predict"
 
 
-@pytest.mark.parametrize("source", ["designed", "paper"])
+@pytest.mark.parametrize("source", ["designed", "published"])
 @pytest.mark.parametrize("feedback", ["output", "state"])
 def test_named_gain_sources(source, feedback):
     env = posc_env.parallel_env(infos="full", observation="state")

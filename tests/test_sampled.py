@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import posc_env
-from posc_env.control import design, paper_design
+from posc_env.control import design, published_design
 from posc_env.control.sampled import (
     H_MIN,
     sampled_certificate,
@@ -109,7 +109,7 @@ def test_certificate_set_matches_a_dense_scan(sc, continuous, sampled):
 def test_published_and_designed_certificate_figures(sc, continuous):
     """The figures the issue reports: state feedback positive up to 0.4771 (designed type 3);
     the output-feedback loop with the ZOH observer at no period of (1e-4, 2]."""
-    pub = paper_design(sc)
+    pub = published_design(sc)
     s5 = continuous.info["sampled"]["state"]["agent_5"]
     assert s5.max_dt == pytest.approx(0.47713629, abs=1e-7)
     assert s5.boundaries[0][1] == "x[0] <- x[0]"

@@ -147,7 +147,7 @@ def test_vecenv_attr_api():
 
 
 def test_vecenv_errors():
-    with pytest.raises(ValidationError, match="expected a posc_env ParallelEnv"):
+    with pytest.raises(ValidationError, match=r"envs\[0\]: expected a posc_env vector_env or Par"):
         SharedPolicyVecEnv(["not an env"])
     with pytest.raises(ValidationError, match="agents or spaces differ"):
         SharedPolicyVecEnv([make(), make(observation="output")])

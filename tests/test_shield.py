@@ -227,12 +227,11 @@ def test_sb3_adapters_train_behind_the_shield():
 
     from posc_env.envs.vector import vector_env
     from posc_env.rl.sb3 import SharedPolicyVecEnv
-    from posc_env.rl.vecenv import sb3_vec_env
 
     envs = [positivity_shield(posc_env.parallel_env(infos="full", max_cycles=30)) for _ in range(2)]
     shared = SharedPolicyVecEnv(envs)
     inner = positivity_shield(vector_env(2, infos="full", max_cycles=30))
-    batched = sb3_vec_env(inner)
+    batched = SharedPolicyVecEnv(inner)
     shared.seed(3)
     batched.seed(3)
     np.testing.assert_allclose(shared.reset(), batched.reset(), rtol=1e-6)
@@ -249,5 +248,8 @@ def test_sb3_adapters_train_behind_the_shield():
     assert worst <= 1e-9
     assert envs[0].stats["active"] > 0 and inner.stats["active"] > 0
     PPO("MlpPolicy", batched, n_steps=8, batch_size=32, n_epochs=1, seed=0).learn(64)
-    with pytest.raises(ValidationError, match=r"expected a vector_env \(possibly wrapped"):
-        sb3_vec_env([inner, object()])
+    with pytest.raises(
+        ValidationError,
+        match=r"envs\[1\]: expected a posc_env vector_env or ParallelEnv \(possibly wrapped",
+    ):
+        SharedPolicyVecEnv([inner, object()])

@@ -300,7 +300,7 @@ def test_feature_rows():
 @pytest.mark.parametrize(
     ("feedback", "gains", "kwargs"),
     [
-        ("output", "paper", {}),
+        ("output", "published", {}),
         ("state", "designed", {"disturbance": "abs_sin"}),
         ("output", "designed", {"observation": "output"}),
     ],
@@ -338,10 +338,10 @@ def test_batched_policy_errors():
     from posc_env.policies.batched_reference import BatchedReferencePolicy
 
     with pytest.raises(ValidationError, match=r"needs a vector_env; found PositiveConsensusEnv"):
-        BatchedReferencePolicy(posc_env.parallel_env(infos="full"), gains="paper")
+        BatchedReferencePolicy(posc_env.parallel_env(infos="full"), gains="published")
     with pytest.raises(ValidationError, match=r"reference='generator'"):
-        BatchedReferencePolicy(vector_env(2, infos="full", reference="none"), gains="paper")
-    pol = BatchedReferencePolicy(vector_env(2, infos="full"), gains="paper")
+        BatchedReferencePolicy(vector_env(2, infos="full", reference="none"), gains="published")
+    pol = BatchedReferencePolicy(vector_env(2, infos="full"), gains="published")
     with pytest.raises(ValidationError, match=r"observations have shape \(3, 8, 8\); expected"):
         pol.predict(np.zeros((3, 8, 8), dtype=np.float32))
     with pytest.raises(ValidationError, match=r"state has shape \(2, 3\); expected \(2, 19\)"):
@@ -351,14 +351,13 @@ def test_batched_policy_errors():
 # --- the stable-baselines3 adapter ---------------------------------------------------------------
 
 
-def test_sb3_adapter_matches_shared_policy_vecenv():
+def test_shared_policy_vecenv_batched_copies_match_parallel_copies():
     pytest.importorskip("stable_baselines3")
     from posc_env.rl.sb3 import SharedPolicyVecEnv
-    from posc_env.rl.vecenv import sb3_vec_env
 
     sc = random_scenario(5, seed=2)
     for kwargs in (dict(max_cycles=7), dict(scenario=sc, max_cycles=6, positivity="terminate")):
-        ours = sb3_vec_env(
+        ours = SharedPolicyVecEnv(
             vector_env(3, infos="full", **kwargs), action_scale=5.0, reward_scale=0.5
         )
         ref = SharedPolicyVecEnv(
@@ -394,9 +393,9 @@ def test_sb3_adapter_trains_ppo_and_concatenates_groups():
     pytest.importorskip("stable_baselines3")
     from stable_baselines3 import PPO
 
-    from posc_env.rl.vecenv import sb3_vec_env
+    from posc_env.rl.sb3 import SharedPolicyVecEnv
 
-    venv = sb3_vec_env(
+    venv = SharedPolicyVecEnv(
         [
             vector_env(2, infos="full", max_cycles=20),
             vector_env(1, infos="full", max_cycles=20, disturbance="abs_sin"),
@@ -406,8 +405,12 @@ def test_sb3_adapter_trains_ppo_and_concatenates_groups():
     model = PPO("MlpPolicy", venv, n_steps=8, batch_size=64, n_epochs=1, seed=0)
     model.learn(total_timesteps=192)
     assert venv.get_attr("dt", [0, 23]) == [0.1, 0.1]
-    with pytest.raises(ValidationError, match=r"venvs\[1\]: agents or spaces differ"):
-        sb3_vec_env([vector_env(1, infos="full"), vector_env(1, infos="full", reference="none")])
+    with pytest.raises(
+        ValidationError, match=r"SharedPolicyVecEnv envs\[1\]: agents or spaces differ"
+    ):
+        SharedPolicyVecEnv(
+            [vector_env(1, infos="full"), vector_env(1, infos="full", reference="none")]
+        )
     with pytest.raises(ValidationError, match=r"actions have shape \(3, 1\); expected \(24, 1\)"):
         venv.step_async(np.zeros((3, 1)))
 

@@ -104,10 +104,8 @@ def make_vec_env(args: Any, kwargs: dict[str, Any] | None = None) -> Any:
     dists = disturbances(args.disturbance, args.n_envs)
     scale = {"action_scale": args.action_scale, "reward_scale": args.reward_scale}
     if use_vector_env(args):
-        from posc_env.rl.vecenv import sb3_vec_env
-
         counts = {d: dists.count(d) for d in dict.fromkeys(dists)}
-        venv = sb3_vec_env(
+        venv = SharedPolicyVecEnv(
             [posc_env.vector_env(n, disturbance=d, **kwargs) for d, n in counts.items()],
             **scale,
         )

@@ -1,18 +1,10 @@
-"""Design toolbox: regulator equations, Lemma 1, Theorem 1 / Corollary 1 / Theorem 2 gains.
+"""The design entry points: :func:`design` (gains computed afresh) and :func:`published_design`
+(the paper's published gains), each verified for every agent type before it is returned.
 
-Quick start::
-
-    from posc_env import scenarios
-    from posc_env.control import design, paper_design
-
-    sc = scenarios.paper()
-    d = design(sc, feedback="output")          # gains computed afresh, verified
-    p = paper_design(sc)                       # the published gains, verified the same way
-    d.agents["agent_1"].certificate.l2_gain    # whole-loop L2 gain from d to e_1
-
-Every :class:`Design` returned here passed :func:`verify_gains` for every agent type; an
-infeasible problem or a failed check raises :class:`~posc_env.errors.DesignError` naming the
-agent (or graph, or pattern) and the condition.
+Every :class:`~posc_env.control.gains.Design` returned here passed
+:func:`~posc_env.control.verification.verify_gains` for every agent type; an infeasible problem
+or a failed check raises :class:`~posc_env.errors.DesignError` naming the agent (or graph, or
+pattern) and the condition.
 """
 
 from __future__ import annotations
@@ -22,83 +14,31 @@ import time
 from typing import Any
 
 from posc_env.control.assumptions import AssumptionReport, check_assumptions
-from posc_env.control.gains import AgentGains, Certificate, Design
+from posc_env.control.gains import AgentGains, Design
 from posc_env.control.generator import (
     GENERATOR_BOUNDS,
-    algebraic_connectivity,
     check_generator_gain,
-    lambda2_lower_bound,
-    lemma1_bound,
-    lyapunov_bound,
 )
-from posc_env.control.regulator import solve_regulator
 from posc_env.control.sampled import (
     SampledCertificate,
     certify_at,
-    lyapunov_certificate,
     sampled_certificate,
     sampled_gains,
-    step_matrix,
-    unit_circle_gain,
-    unit_circle_sweep,
-    verify_sampled_gains,
-    whole_loop,
 )
 from posc_env.control.synthesis import (
     LMI_MARGIN,
     Q_MAX,
     certificate_from_gains,
     corollary1,
-    diagonal_lmi,
     theorem1,
     theorem2,
 )
 from posc_env.control.verification import (
-    frequency_sweep_gain,
-    max_sampling_period,
-    tracking_loop,
     verify_gains,
-    zero_frequency_gain,
 )
 from posc_env.errors import DesignError
 from posc_env.model.scenario import Scenario
 from posc_env.validation import check_choice, check_positive_scalar
-
-__all__ = [
-    "AgentGains",
-    "AssumptionReport",
-    "Certificate",
-    "Design",
-    "SampledCertificate",
-    "algebraic_connectivity",
-    "certificate_from_gains",
-    "certify_at",
-    "check_assumptions",
-    "check_generator_gain",
-    "corollary1",
-    "design",
-    "diagonal_lmi",
-    "frequency_sweep_gain",
-    "lambda2_lower_bound",
-    "lemma1_bound",
-    "lyapunov_bound",
-    "lyapunov_certificate",
-    "max_sampling_period",
-    "paper_design",
-    "sampled_certificate",
-    "sampled_gains",
-    "solve_regulator",
-    "step_matrix",
-    "theorem1",
-    "theorem2",
-    "tracking_loop",
-    "unit_circle_gain",
-    "unit_circle_sweep",
-    "verify_gains",
-    "verify_sampled_gains",
-    "whole_loop",
-    "zero_frequency_gain",
-]
 
 FEEDBACKS = ("output", "state")
 #: Residual accepted for published gains, printed to four decimals.
@@ -224,7 +164,7 @@ def _sampled_design(
     return d
 
 
-def paper_design(scenario: Scenario, feedback: str = "output") -> Design:
+def published_design(scenario: Scenario, feedback: str = "output") -> Design:
     """The published gains of a scenario (``scenario.published``), verified like :func:`design`.
 
     Parameters
@@ -237,7 +177,7 @@ def paper_design(scenario: Scenario, feedback: str = "output") -> Design:
     Returns
     -------
     Design
-        ``source="paper"``; ``gamma = scenario.gamma``. Certificates carry ``Q`` (and ``P``)
+        ``source="published"``; ``gamma = scenario.gamma``. Certificates carry ``Q`` (and ``P``)
         rebuilt from ``K1 = -B^T Q^{-1}`` (``K3 = P^{-1} C^T``), with notes where they do not
         satisfy the paper's inequality; the checks use the published X, U to their printed
         accuracy (residual <= 1e-3).
@@ -282,7 +222,7 @@ def paper_design(scenario: Scenario, feedback: str = "output") -> Design:
             theorem=theorem,
         )
         per_type.append(AgentGains(name, X, U, K1, K2, K3, cert))
-    return _build(scenario, fb, "paper", gam, report, per_type, bound, theorem, t0)
+    return _build(scenario, fb, "published", gam, report, per_type, bound, theorem, t0)
 
 
 def _gamma(scenario: Scenario, gamma: float | None) -> float | None:

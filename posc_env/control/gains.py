@@ -73,7 +73,7 @@ class Design:
     Attributes
     ----------
     feedback : {"state", "output"}
-    source : {"designed", "paper"}
+    source : {"designed", "published"}
     gamma : float or None
     mu : float
         Generator gain (checked against Lemma 1).

@@ -75,7 +75,7 @@ class ClosedLoop:
     scenario : Scenario
     design : Design
         Verified gains (:func:`posc_env.control.design` or
-        :func:`posc_env.control.paper_design`).
+        :func:`posc_env.control.published_design`).
     feedback : {"output", "state"}, optional
         Default: the design's own.
     """

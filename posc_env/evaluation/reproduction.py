@@ -2,7 +2,7 @@
 
 Run ``python -m posc_env.evaluation.reproduction --out DIR`` (``--help`` for the options). It
 
-1. takes the paper's gains (``--gains paper``, the published ones, verified) or designs them
+1. takes the paper's gains (``--gains published``, the published ones, verified) or designs them
    afresh (``--gains designed``), for the output-feedback controller ``con-obs-2`` or the
    state-feedback one ``con-obs-1`` (``--feedback``);
 2. prints the regulator solutions next to the published ones, the gains, ``mu`` against
@@ -124,7 +124,7 @@ def initial_state(scenario: Scenario, x0: dict[str, Any] | None, seed: int | Non
 
 
 def reproduce(
-    gains: Any = "paper",
+    gains: Any = "published",
     feedback: str = "output",
     horizon: float = 300.0,
     x0: dict[str, Any] | None = None,
@@ -137,7 +137,7 @@ def reproduce(
 
     Parameters
     ----------
-    gains : {"paper", "designed"} or Design
+    gains : {"published", "designed"} or Design
     feedback : {"output", "state"}
     horizon : float
         Seconds.
@@ -464,7 +464,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "Consensus for Heterogeneous Multi-agent Systems (Figs. 2-3 and the numbers behind them).",
     )
     p.add_argument("--out", required=True, help="output folder (created)")
-    p.add_argument("--gains", choices=("paper", "designed"), default="paper")
+    p.add_argument("--gains", choices=("published", "designed"), default="published")
     p.add_argument("--feedback", choices=("output", "state"), default="output")
     p.add_argument("--horizon", type=float, default=300.0, help="seconds (default 300)")
     p.add_argument("--x0", help="JSON file mapping agent name to initial state")

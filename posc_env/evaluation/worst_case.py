@@ -6,20 +6,12 @@ schedule) once
 with the disturbance and once without, so that ``e_d - e_0`` is exactly the disturbance's
 contribution for a linear loop, and ``gain = sqrt(max_i ∫||e_d,i - e_0,i||^2 / ∫||d||^2)``.
 
-The search runs over parametrised families of nonnegative disturbances, each a
-:func:`posc_env.model.disturbance.make_disturbance` spec, integrated exactly by the env:
-
-============  =============================================  =================================
-family        signal                                         parameters (search box)
-============  =============================================  =================================
-``step``      ``d = 1`` from ``onset`` on                    ``onset`` in [0, T/2]
-``pulse``     periodic pulses of height 1                    ``width`` in [dt, T],
-                                                             ``duty = width / period`` in
-                                                             [0.05, 1]
-``abs_sin``   ``|sin(w t)|``                                 ``w`` in [1e-3, 10] (log scale)
-``noise``     bounded piecewise-constant noise in [0, 1]     ``hold`` in [dt, T] (log scale)
-============  =============================================  =================================
-
+The search runs over parametrised families of nonnegative disturbances: every preset of
+:data:`posc_env.model.disturbance.PRESETS` whose class declares a search box
+(:meth:`~posc_env.model.disturbance.Disturbance.search_box`, with its member specs from
+``search_spec``), integrated exactly by the env. Today: ``step`` (onset), ``pulse`` (width,
+duty), ``abs_sin`` (frequency) and ``noise`` (hold time); each class's ``search_box`` docstring
+gives its box. A new preset joins the search by declaring its box, with no table here.
 (``T`` the horizon. Levels are left out on purpose: the loop is linear in ``d``, so the gain does
 not depend on them.) Every family is first evaluated on a grid, then its best point is refined
 by a bounded Nelder--Mead search (:func:`scipy.optimize.minimize`) over the same box with a
@@ -42,8 +34,10 @@ from scipy.optimize import minimize
 from posc_env.errors import ValidationError
 from posc_env.evaluation import metrics
 from posc_env.evaluation.rollout import rollout
+from posc_env.model.disturbance import PRESETS
 
-FAMILIES = ("step", "pulse", "abs_sin", "noise")
+#: The searched families: every disturbance preset that declares a search box.
+FAMILIES = tuple(k for k, cls in PRESETS.items() if cls.search_box(1.0, 1.0) is not None)
 
 
 @dataclass(frozen=True)
@@ -85,27 +79,6 @@ class WorstCase:
     best: GainEvaluation
     by_family: dict[str, GainEvaluation]
     evaluations: list[GainEvaluation]
-
-
-def _spec(family: str, p: dict[str, float], seed: int) -> dict[str, Any]:
-    if family == "step":
-        return {"kind": "step", "time": p["onset"], "value": 1.0}
-    if family == "pulse":
-        width = p["width"]
-        return {"kind": "pulse", "level": 1.0, "width": width, "period": width / p["duty"]}
-    if family == "abs_sin":
-        return {"kind": "abs_sin", "amplitude": 1.0, "frequency": p["w"]}
-    return {"kind": "noise", "bound": 1.0, "hold": p["hold"], "seed": seed}
-
-
-def _box(family: str, dt: float, T: float) -> dict[str, tuple[float, float, bool]]:
-    """Parameter -> (low, high, log scale)."""
-    return {
-        "step": {"onset": (0.0, T / 2, False)},
-        "pulse": {"width": (dt, T, True), "duty": (0.05, 1.0, False)},
-        "abs_sin": {"w": (1e-3, 10.0, True)},
-        "noise": {"hold": (dt, T, True)},
-    }[family]
 
 
 def _grid(box: dict[str, tuple[float, float, bool]], points: int) -> list[dict[str, float]]:
@@ -171,7 +144,7 @@ def worst_case_gain(
     evaluations: list[GainEvaluation] = []
 
     def evaluate(family: str, p: dict[str, float]) -> float:
-        spec = _spec(family, p, seed)
+        spec = PRESETS[family].search_spec(p, seed)
         env = parallel_env(disturbance=spec, **env_kwargs)
         rd = rollout(env, policy, seed=seed)
         g = metrics.l2_gain(rd, r0)
@@ -180,7 +153,7 @@ def worst_case_gain(
 
     by_family = {}
     for family in families:
-        box = _box(family, dt, T)
+        box = PRESETS[family].search_box(dt, T)
         start = len(evaluations)
         for p in _grid(box, grid_points):
             evaluate(family, p)

@@ -59,6 +59,8 @@ from posc_env.validation import (
 )
 
 Coefficients = tuple[Array, Array, Array]
+#: A worst-case search box: parameter -> (low, high, log scale).
+SearchBox = dict[str, tuple[float, float, bool]]
 
 
 #: The presets by spec ``kind``: every :class:`Disturbance` subclass that sets ``kind``.
@@ -106,6 +108,19 @@ class Disturbance:
         return math.inf
 
     def spec(self) -> dict[str, Any]:
+        raise NotImplementedError
+
+    @classmethod
+    def search_box(cls, dt: float, T: float) -> SearchBox | None:
+        """The worst-case search's box for this preset (:mod:`posc_env.evaluation.worst_case`):
+        parameter -> ``(low, high, log scale)`` for a step ``dt`` and a horizon ``T``; None
+        (the default) keeps the preset out of the search."""
+        return None
+
+    @classmethod
+    def search_spec(cls, params: dict[str, float], seed: int) -> dict[str, Any]:
+        """The spec of the unit-level member ``params`` of the search family (levels are left
+        out: the loop is linear in ``d``); ``seed`` is the search's env seed."""
         raise NotImplementedError
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
@@ -180,6 +195,15 @@ class AbsSin(Disturbance):
     def spec(self) -> dict[str, Any]:
         return {"kind": "abs_sin", "amplitude": self.amplitude, "frequency": self.omega}
 
+    @classmethod
+    def search_box(cls, dt: float, T: float) -> SearchBox:
+        """``|sin(w t)|`` over ``w`` in [1e-3, 10] (log scale)."""
+        return {"w": (1e-3, 10.0, True)}
+
+    @classmethod
+    def search_spec(cls, params: dict[str, float], seed: int) -> dict[str, Any]:
+        return {"kind": "abs_sin", "amplitude": 1.0, "frequency": params["w"]}
+
 
 class Step(Disturbance):
     """``d(t) = before`` for ``t < time`` and ``value`` from ``time`` on."""
@@ -217,6 +241,15 @@ class Step(Disturbance):
             "value": self.value.tolist(),
             "before": self.before.tolist(),
         }
+
+    @classmethod
+    def search_box(cls, dt: float, T: float) -> SearchBox:
+        """``d = 1`` from ``onset`` in [0, T/2] on."""
+        return {"onset": (0.0, T / 2, False)}
+
+    @classmethod
+    def search_spec(cls, params: dict[str, float], seed: int) -> dict[str, Any]:
+        return {"kind": "step", "time": params["onset"], "value": 1.0}
 
 
 class Pulse(Disturbance):
@@ -339,6 +372,17 @@ class Pulse(Disturbance):
             out["count"] = self.count
         return out
 
+    @classmethod
+    def search_box(cls, dt: float, T: float) -> SearchBox:
+        """Periodic pulses of height 1: ``width`` in [dt, T] (log scale) and
+        ``duty = width / period`` in [0.05, 1]."""
+        return {"width": (dt, T, True), "duty": (0.05, 1.0, False)}
+
+    @classmethod
+    def search_spec(cls, params: dict[str, float], seed: int) -> dict[str, Any]:
+        width = params["width"]
+        return {"kind": "pulse", "level": 1.0, "width": width, "period": width / params["duty"]}
+
 
 class Noise(Disturbance):
     """Bounded piecewise-constant noise: on ``[k hold, (k+1) hold)`` each component is an
@@ -406,6 +450,15 @@ class Noise(Disturbance):
 
     def spec(self) -> dict[str, Any]:
         return {"kind": "noise", "bound": self.bound.tolist(), "hold": self.hold, "seed": self.seed}
+
+    @classmethod
+    def search_box(cls, dt: float, T: float) -> SearchBox:
+        """Noise in [0, 1] with ``hold`` in [dt, T] (log scale), realisation ``seed``."""
+        return {"hold": (dt, T, True)}
+
+    @classmethod
+    def search_spec(cls, params: dict[str, float], seed: int) -> dict[str, Any]:
+        return {"kind": "noise", "bound": 1.0, "hold": params["hold"], "seed": seed}
 
 
 class CallableDisturbance(Disturbance):

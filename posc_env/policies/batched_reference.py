@@ -23,7 +23,7 @@ class BatchedReferencePolicy:
     ----------
     venv : VectorPositiveConsensusEnv
         Built with ``reference="generator"`` (and ``observation="state"`` for state feedback).
-    gains : {"designed", "paper"} or Design
+    gains : {"designed", "published"} or Design
         As for ``ReferencePolicy``.
     feedback : {"output", "state"}, optional
         As for ``ReferencePolicy`` (default ``"output"``, or the Design's own).

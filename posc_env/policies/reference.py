@@ -33,7 +33,7 @@ from posc_env.sim.engine import block_diag
 from posc_env.validation import Array, check_choice
 
 FEEDBACKS = ("output", "state")
-GAIN_SOURCES = ("designed", "paper")
+GAIN_SOURCES = ("designed", "published")
 
 
 def resolve_design(scenario: Any, gains: Any, feedback: str | None) -> Design:
@@ -42,9 +42,9 @@ def resolve_design(scenario: Any, gains: Any, feedback: str | None) -> Design:
     Parameters
     ----------
     scenario : Scenario
-    gains : {"designed", "paper"} or Design
-        ``"designed"`` calls :func:`posc_env.control.design`, ``"paper"``
-        :func:`posc_env.control.paper_design` (the published gains, verified).
+    gains : {"designed", "published"} or Design
+        ``"designed"`` calls :func:`posc_env.control.design`, ``"published"``
+        :func:`posc_env.control.published_design` (the published gains, verified).
     feedback : {"output", "state"} or None
         None: ``"output"`` for a named source, the design's own for a Design.
     """
@@ -55,16 +55,16 @@ def resolve_design(scenario: Any, gains: Any, feedback: str | None) -> Design:
         check_choice(gains, "gains", GAIN_SOURCES)
         fb = "output" if feedback is None else check_choice(feedback, "feedback", FEEDBACKS)
         from posc_env.control import design as _design
-        from posc_env.control import paper_design as _paper_design
+        from posc_env.control import published_design as _published_design
 
         design = (
             _design(scenario, feedback=fb)
             if gains == "designed"
-            else _paper_design(scenario, feedback=fb)
+            else _published_design(scenario, feedback=fb)
         )
     else:
         raise ValidationError(
-            f"gains must be 'designed', 'paper' or a Design; found {type(gains).__name__}"
+            f"gains must be 'designed', 'published' or a Design; found {type(gains).__name__}"
         )
     check_design(scenario, design, fb)
     return design
@@ -209,7 +209,7 @@ class ReferencePolicy:
         Built with ``reference="generator"``; for ``feedback="state"`` also with
         ``observation="state"``. Output feedback works with either observation mode (in state
         mode it forms ``y_i = C_i x_i`` itself).
-    gains : {"designed", "paper"} or Design
+    gains : {"designed", "published"} or Design
         Where the gains come from (see :func:`resolve_design`).
     feedback : {"output", "state"}, optional
         Controller ``con-obs-2`` or ``con-obs-1``. Default: ``"output"`` (the paper's choice), or

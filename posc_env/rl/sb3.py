@@ -3,8 +3,9 @@
 SuperSuit's vector path needs one observation and one action space for all agents, which this
 env does not have (observation sizes 8 and 7, action sizes m_i). This module has two ways in:
 
-**Parameter sharing** -- :class:`SharedPolicyVecEnv`. Every agent of every env copy is one
-sub-env slot of an SB3 ``VecEnv`` (``num_envs = n_copies * N``), so one network acts for all
+**Parameter sharing** -- :class:`SharedPolicyVecEnv`, the one SB3 ``VecEnv`` of the package,
+over vector_envs (batched) or ParallelEnvs (one by one, for ParallelEnv wrappers). Every agent of
+every env copy is one sub-env slot (``num_envs = n_copies * N``), so one network acts for all
 agents. Observations are padded *part by part* (see :class:`SharedLayout`): the own state, the
 generator state, ``C0 w_i``, the neighbourhood term and the degree each sit at the same offset
 for every agent, zeros fill the unused entries, and a one-hot agent id is appended. Actions are
@@ -213,16 +214,82 @@ def checked_actions(actions: Any, num_envs: int, act_dim: int, who: str) -> Arra
     return a
 
 
-class SharedPolicyVecEnv(VecEnv):
-    """All agents of one or more env copies as the slots of one SB3 ``VecEnv``.
+def _is_vector_env(v: Any) -> bool:
+    """A vector_env, bare or wrapped (a wrapper forwards ``unwrapped``)."""
+    from posc_env.envs.vector import VectorPositiveConsensusEnv
 
-    Slot ``c * N + i`` is agent i of copy c. See the module docstring for the padding, the
-    action scaling and the end-of-episode semantics.
+    return isinstance(getattr(v, "unwrapped", None), VectorPositiveConsensusEnv)
+
+
+class ParallelCopy:
+    """One ParallelEnv (bare or wrapped) seen as a vector_env of one copy, for
+    :class:`SharedPolicyVecEnv`: padded ``(1, N, obs_dim)`` observations, ``(1, N, act_dim)``
+    actions (agent i reads the first ``m_i``), ``(1, N)`` rewards and flags, and the same-step
+    autoreset of :func:`~posc_env.envs.vector.vector_env` (the last observation in
+    ``infos["final_obs"]``). ``infos["agents"]`` holds the ParallelEnv's per-agent infos."""
+
+    num_envs = 1
+
+    def __init__(self, env: Any) -> None:
+        self.env = env
+        core = env.unwrapped
+        self.agents = tuple(core.possible_agents)
+        self.obs_dim = max(int(core.observation_space(a).shape[0]) for a in self.agents)
+        self._m = [int(core.action_space(a).shape[0]) for a in self.agents]
+
+    @property
+    def unwrapped(self) -> Any:
+        return self.env.unwrapped
+
+    def _pack(self, obs: Mapping[str, Any]) -> Array:
+        out = np.zeros((1, len(self.agents), self.obs_dim), dtype=np.float32)
+        for i, a in enumerate(self.agents):
+            o = np.asarray(obs[a], dtype=np.float32).reshape(-1)
+            out[0, i, : o.size] = o
+        return out
+
+    def _per_agent(self, infos: Mapping[str, Any]) -> list[dict[str, Any]]:
+        return [dict(infos[a]) for a in self.agents]
+
+    def reset(self, seed: Any = None, options: Any = None) -> tuple[Array, dict[str, Any]]:
+        obs, infos = self.env.reset(
+            seed=None if seed is None else seed[0], options=None if options is None else options[0]
+        )
+        return self._pack(obs), {"agents": self._per_agent(infos)}
+
+    def step(self, actions: Array) -> tuple[Array, Array, Array, Array, dict[str, Any]]:
+        acts = {a: actions[0, i, : self._m[i]] for i, a in enumerate(self.agents)}
+        obs, rew, terms, truncs, infos = self.env.step(acts)
+        agents = self.agents
+        r = np.array([[rew[a] for a in agents]])
+        term = np.array([[terms[a] for a in agents]])
+        trunc = np.array([[truncs[a] for a in agents]])
+        info: dict[str, Any] = {"agents": self._per_agent(infos)}
+        if not self.env.agents:
+            info["final_obs"] = self._pack(obs)
+            obs, reset_infos = self.env.reset()
+            info["reset_agents"] = self._per_agent(reset_infos)
+        return self._pack(obs), r, term, trunc, info
+
+    def close(self) -> None:
+        self.env.close()
+
+
+class SharedPolicyVecEnv(VecEnv):
+    """All agents of several env copies as the slots of one SB3 ``VecEnv``: parameter sharing.
+
+    The one SB3 adapter of the package. It takes vector_envs, stepped in one batched step each
+    (the fast path), or ParallelEnvs, stepped one by one (for ParallelEnv wrappers, e.g. the
+    positivity shield or a residual-policy wrapper), or a mix; wrapped ones work too. Slot
+    ``c * N + i`` is agent i of copy c, the copies in the order given (a vector_env of E copies
+    counts E). See the module docstring for the padding, the action scaling and the
+    end-of-episode semantics.
 
     Parameters
     ----------
-    envs : PositiveConsensusEnv or sequence of them
-        The copies (they must share the scenario layout: same agents and spaces).
+    envs : env or sequence of envs
+        ``posc_env.vector_env(...)`` or ``posc_env.parallel_env(...)`` objects, bare or wrapped;
+        all with the same layout (agents and spaces).
     action_scale : float, optional
         Input magnitude that the action 1.0 stands for; default the env's ``action_bound``.
     reward_scale : float
@@ -234,37 +301,52 @@ class SharedPolicyVecEnv(VecEnv):
     ``seed(s)`` seeds copy c with ``s + c`` at the next ``reset()``; ``set_options`` takes one
     mapping for all copies or a list per slot (the first slot of each copy is used). After an
     automatic reset a copy continues its own random stream, so a run is reproducible from the
-    seed.
+    seed. Per-slot infos hold the SB3 keys (``terminal_observation``, ``TimeLimit.truncated``,
+    ``episode``) and, for ParallelEnv copies, that agent's own infos (``t``, ``x``, ...); a
+    vector_env's batched infos are read from the vector_env itself.
     """
 
     def __init__(
-        self,
-        envs: PositiveConsensusEnv | Sequence[PositiveConsensusEnv],
-        action_scale: float | None = None,
-        reward_scale: float = 1.0,
+        self, envs: Any, action_scale: float | None = None, reward_scale: float = 1.0
     ) -> None:
-        if isinstance(envs, PositiveConsensusEnv):
+        if _is_vector_env(envs) or isinstance(
+            getattr(envs, "unwrapped", None), PositiveConsensusEnv
+        ):
             envs = [envs]
-        if not isinstance(envs, Sequence) or len(envs) == 0:
-            raise ValidationError("SharedPolicyVecEnv: envs must be an env or a non-empty list")
-        self.envs = [_check_env(e, f"SharedPolicyVecEnv envs[{k}]") for k, e in enumerate(envs)]
-        self.layout = SharedLayout.from_env(self.envs[0])
-        for k, e in enumerate(self.envs[1:], start=1):
-            if not SharedLayout.from_env(e).same_as(self.layout):
+        if not isinstance(envs, Sequence) or isinstance(envs, str) or not envs:
+            raise ValidationError(
+                "SharedPolicyVecEnv: envs must be a vector_env or ParallelEnv, or a non-empty "
+                "list of them"
+            )
+        copies = []
+        for k, e in enumerate(envs):
+            if _is_vector_env(e):
+                copies.append(e)
+            elif isinstance(getattr(e, "unwrapped", None), PositiveConsensusEnv):
+                copies.append(ParallelCopy(e))
+            else:
+                raise ValidationError(
+                    f"SharedPolicyVecEnv envs[{k}]: expected a posc_env vector_env or ParallelEnv "
+                    f"(possibly wrapped, e.g. by positivity_shield); found {type(e).__name__}"
+                )
+        self.envs = list(envs)  # as given
+        self.copies = copies  # the same, each seen as a vector_env
+        core = [c.env.unwrapped if isinstance(c, ParallelCopy) else c.env for c in copies]
+        self.layout = lay = SharedLayout.from_env(core[0])
+        for k, e in enumerate(core[1:], start=1):
+            if not SharedLayout.from_env(e).same_as(lay):
                 raise ValidationError(
                     f"SharedPolicyVecEnv envs[{k}]: agents or spaces differ from envs[0]"
                 )
-        self.action_scale = check_action_scale(action_scale, self.envs[0])
+        self.action_scale = check_action_scale(action_scale, core[0])
         self.reward_scale = check_positive_scalar(reward_scale, "reward_scale")
-        self.n_agents = len(self.layout.agents)
-        self.n_copies = len(self.envs)
-        super().__init__(
-            self.n_copies * self.n_agents, self.layout.observation_space, self.layout.action_space
-        )
-        N, C = self.n_agents, self.n_copies
-        self._obs = np.zeros((C * N, self.layout.obs_dim), dtype=np.float32)
-        self._ret = np.zeros(C * N)
-        self._len = np.zeros(C, dtype=int)
+        N = self.n_agents = len(lay.agents)
+        self.n_copies = sum(c.num_envs for c in copies)
+        self._offsets = np.cumsum([0] + [c.num_envs for c in copies])
+        super().__init__(self.n_copies * N, lay.observation_space, lay.action_space)
+        self._tables = {}  # obs_dim -> (src, dst, one-hot) gathers of one padded copy
+        self._ret = np.zeros(self.num_envs)
+        self._len = np.zeros(self.n_copies, dtype=int)
         self._t0 = time.perf_counter()
         self._actions: Array | None = None
 
@@ -276,18 +358,24 @@ class SharedPolicyVecEnv(VecEnv):
 
     def reset(self) -> Array:
         N = self.n_agents
-        for c, env in enumerate(self.envs):
-            k = c * N
-            opts = self._options[k] or None
-            obs, infos = env.reset(seed=self._seeds[k], options=opts)
-            self._store(c, obs)
-            for i, a in enumerate(self.layout.agents):
-                self.reset_infos[k + i] = dict(infos[a])
-            self._ret[k : k + N] = 0.0
-            self._len[c] = 0
+        parts = []
+        self.reset_infos = [{} for _ in range(self.num_envs)]
+        for c, off in zip(self.copies, self._offsets, strict=False):
+            slots = [(off + j) * N for j in range(c.num_envs)]
+            seeds = [self._seeds[k] for k in slots]
+            opts = [self._options[k] or None for k in slots]
+            obs, info = c.reset(
+                seed=seeds if any(s is not None for s in seeds) else None,
+                options=opts if any(o is not None for o in opts) else None,
+            )
+            parts.append(self._encode(obs))
+            for i, agent_info in enumerate(info.get("agents", ())):
+                self.reset_infos[off * N + i] = agent_info
+        self._ret[:] = 0.0
+        self._len[:] = 0
         self._reset_seeds()
         self._reset_options()
-        return self._obs.copy()
+        return np.concatenate(parts) if len(parts) > 1 else parts[0]
 
     def step_async(self, actions: np.ndarray) -> None:
         self._actions = checked_actions(
@@ -297,77 +385,98 @@ class SharedPolicyVecEnv(VecEnv):
     def step_wait(self) -> tuple[Array, Array, Array, list[dict[str, Any]]]:
         if self._actions is None:
             raise ValidationError("SharedPolicyVecEnv: step_wait() called before step_async()")
-        N, lay = self.n_agents, self.layout
-        rews = np.zeros(self.num_envs, dtype=np.float32)
-        dones = np.zeros(self.num_envs, dtype=bool)
+        N, A = self.n_agents, self.layout.act_dim
+        acts = np.clip(np.asarray(self._actions, dtype=np.float64), -1.0, 1.0)
+        acts *= self.action_scale
+        obs_parts, rews, dones = [], [], []
         infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
-        for c, env in enumerate(self.envs):
-            k = c * N
-            acts = lay.decode(self._actions[k : k + N], self.action_scale)
-            obs, rew, terms, truncs, env_infos = env.step(acts)
-            self._len[c] += 1
-            for i, a in enumerate(lay.agents):
-                rews[k + i] = rew[a]
-                self._ret[k + i] += rew[a]
-                infos[k + i] = dict(env_infos[a])
-            if env.agents:
-                self._store(c, obs)
-                continue
-            terminated = any(terms.values())
-            truncated = any(truncs.values()) and not terminated
-            last = lay.encode(obs)
-            elapsed = round(time.perf_counter() - self._t0, 6)
-            for i in range(N):
-                info = infos[k + i]
-                info["terminal_observation"] = last[i]
-                info["TimeLimit.truncated"] = truncated
-                info["episode"] = {
-                    "r": float(self._ret[k + i]),
-                    "l": int(self._len[c]),
-                    "t": elapsed,
-                }
-            dones[k : k + N] = True
-            obs, reset_infos = env.reset()
-            self._store(c, obs)
-            for i, a in enumerate(lay.agents):
-                self.reset_infos[k + i] = dict(reset_infos[a])
-            self._ret[k : k + N] = 0.0
-            self._len[c] = 0
+        for c, off in zip(self.copies, self._offsets, strict=False):
+            E = c.num_envs
+            obs, rew, term, trunc, cinfo = c.step(acts[off * N : (off + E) * N].reshape(E, N, A))
+            obs_parts.append(self._encode(obs))
+            r = rew.reshape(-1)
+            rews.append(r)
+            sl = slice(off * N, (off + E) * N)
+            self._ret[sl] += r
+            self._len[off : off + E] += 1
+            for i, agent_info in enumerate(cinfo.get("agents", ())):
+                infos[off * N + i] = agent_info
+            ended = term.any(axis=1) | trunc.any(axis=1)
+            dones.append(np.repeat(ended, N))
+            if ended.any():
+                last = self._encode(cinfo["final_obs"])
+                elapsed = round(time.perf_counter() - self._t0, 6)
+                for j in np.flatnonzero(ended):
+                    truncated = bool(trunc[j].any() and not term[j].any())
+                    g = off + j
+                    for i in range(N):
+                        k = g * N + i
+                        infos[k]["terminal_observation"] = last[j * N + i]
+                        infos[k]["TimeLimit.truncated"] = truncated
+                        infos[k]["episode"] = {
+                            "r": float(self._ret[k]),
+                            "l": int(self._len[g]),
+                            "t": elapsed,
+                        }
+                    self._ret[g * N : (g + 1) * N] = 0.0
+                    self._len[g] = 0
+                for i, agent_info in enumerate(cinfo.get("reset_agents", ())):
+                    self.reset_infos[off * N + i] = agent_info
         self._actions = None
+        rew_all = np.concatenate(rews).astype(np.float32)
         if self.reward_scale != 1.0:
-            rews *= self.reward_scale
-        return self._obs.copy(), rews, dones, infos
+            rew_all *= self.reward_scale
+        obs_all = np.concatenate(obs_parts) if len(obs_parts) > 1 else obs_parts[0]
+        return obs_all, rew_all, np.concatenate(dones), infos
 
     def close(self) -> None:
-        for env in self.envs:
-            env.close()
+        for c in self.copies:
+            c.close()
 
     def get_attr(self, attr_name: str, indices: Any = None) -> list[Any]:
-        return [getattr(self.envs[k // self.n_agents], attr_name) for k in self._idx(indices)]
+        out = []
+        for k in self._get_indices(indices):
+            c = self._copy_of(k)
+            target = c.env if isinstance(c, ParallelCopy) or not hasattr(c, attr_name) else c
+            out.append(getattr(target, attr_name))
+        return out
 
     def set_attr(self, attr_name: str, value: Any, indices: Any = None) -> None:
-        for c in sorted({k // self.n_agents for k in self._idx(indices)}):
-            setattr(self.envs[c], attr_name, value)
+        for k in self._get_indices(indices):
+            c = self._copy_of(k)
+            setattr(c.env if isinstance(c, ParallelCopy) else c, attr_name, value)
 
     def env_method(
         self, method_name: str, *method_args: Any, indices: Any = None, **method_kwargs: Any
     ) -> list[Any]:
         return [
-            getattr(self.envs[k // self.n_agents], method_name)(*method_args, **method_kwargs)
-            for k in self._idx(indices)
+            getattr(self._copy_of(k).env, method_name)(*method_args, **method_kwargs)
+            for k in self._get_indices(indices)
         ]
 
     def env_is_wrapped(self, wrapper_class: type, indices: Any = None) -> list[bool]:
-        return [False for _ in self._idx(indices)]
+        return [False for _ in self._get_indices(indices)]
 
     # --- helpers --------------------------------------------------------------------------------
 
-    def _idx(self, indices: Any) -> list[int]:
-        return list(self._get_indices(indices))
+    def _copy_of(self, k: int) -> Any:
+        g = int(np.searchsorted(self._offsets, k // self.n_agents, side="right") - 1)
+        return self.copies[g]
 
-    def _store(self, c: int, obs: Mapping[str, Any]) -> None:
-        N = self.n_agents
-        self.layout.encode(obs, out=self._obs[c * N : (c + 1) * N])
+    def _encode(self, obs: Array) -> Array:
+        """Padded per-copy observations (E, N, D) -> shared-layout slots (E * N, obs_dim)."""
+        E, N, D = obs.shape
+        lay, sd = self.layout, self.layout.obs_dim
+        if D not in self._tables:
+            src = np.concatenate([i * D + s for i, s in enumerate(lay.src)])
+            dst = np.concatenate([i * sd + d[:-1] for i, d in enumerate(lay.dst)])
+            onehot = np.array([i * sd + d[-1] for i, d in enumerate(lay.dst)])
+            self._tables[D] = (src, dst, onehot)
+        src, dst, onehot = self._tables[D]
+        out = np.zeros((E, N * sd), dtype=np.float32)
+        out[:, dst] = obs.reshape(E, -1)[:, src]
+        out[:, onehot] = 1.0
+        return out.reshape(E * N, sd)
 
 
 # --- dict-API policies from trained models ------------------------------------------------------
@@ -546,7 +655,7 @@ class SingleAgentPolicy:
 
     def __call__(self, obs: Array, deterministic: bool = True) -> Array:
         o = _normalizer_obs(self.normalizer, np.asarray(obs, dtype=np.float32)[None])
-        act, _ = self.model.predict(o, deterministic=deterministic)
+        act = _model_actions(self.model, o, deterministic)  # SB3's predict, bitwise
         return self.action_scale * np.clip(np.asarray(act, dtype=np.float64)[0], -1.0, 1.0)
 
 
