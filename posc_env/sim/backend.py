@@ -115,6 +115,11 @@ class NumpyBackend:
     concat = staticmethod(np.concatenate)
 
     @staticmethod
+    def astype(a: np.ndarray, dtype: Any) -> np.ndarray:
+        """``a`` cast to ``dtype`` (a numpy dtype)."""
+        return a.astype(dtype)
+
+    @staticmethod
     def float_copy(a: np.ndarray) -> np.ndarray:
         """A float64 copy of ``a``."""
         return a.astype(np.float64)
@@ -229,6 +234,9 @@ class TorchBackend:
 
     def concat(self, arrays: Any) -> Any:
         return self.torch.cat(arrays)
+
+    def astype(self, a: Any, dtype: Any) -> Any:
+        return a.to(self._dtype(dtype))
 
     def float_copy(self, a: Any) -> Any:
         return a.to(dtype=self.torch.float64, copy=True)

@@ -567,9 +567,11 @@ class Simulator:
                 self._c0col = None
                 self._w_stale = False
 
-    def _gencol(self) -> Array:
-        """The shared ``[W; C0 w]`` column (the rows of ``Z``'s generator span)."""
-        return self.backend.concat([self._wcol, self._c0col])
+    def _gencol(self, dtype: Any = None) -> Array:
+        """The shared ``[W; C0 w]`` column (the rows of ``Z``'s generator span), cast to
+        ``dtype`` (a broadcast copy that also casts costs 3x a cast and a plain copy)."""
+        col = self.backend.concat([self._wcol, self._c0col])
+        return col if dtype is None else self.backend.astype(col, dtype)
 
     def _generator_rows(self) -> None:
         """Write the shared generator column (and ``C0 w``) into every copy's rows of ``Z``
@@ -1005,7 +1007,7 @@ class Simulator:
         else:  # the generator rows from the shared column, broadcast to every copy
             for rows, srows in self._stage_rest:
                 copyto(stage[srows], Z[rows])
-            col = self._gencol()
+            col = self._gencol(self.layout.dtype)
             for rows, srows in self._stage_gen:
                 copyto(stage[srows], col[rows])
         if not uniform:
