@@ -35,8 +35,10 @@ def train(algo, tmp_path, *extra):
 @pytest.mark.parametrize("algo", ["ppo", "sac"])
 def test_train_save_load_evaluate(algo, tmp_path):
     cfg, folder = train(algo, tmp_path)
-    for name in ("model.zip", "normalizer.json", "config.json", "progress.csv"):
+    normalized = MODULES[algo].Args().normalize  # PPO's tuned defaults: off
+    for name in ("model.zip", "config.json", "progress.csv"):
         assert (folder / name).is_file(), name
+    assert (folder / "normalizer.json").is_file() == normalized
     saved = json.loads((folder / "config.json").read_text())
     assert saved == cfg
     assert saved["algo"] == algo and saved["mode"] == "shared"
@@ -198,3 +200,11 @@ def test_sac_with_gsde_saves_and_loads(tmp_path):
     assert cfg["args"]["use_sde"] is True
     pol = load_checkpoint(folder, posc_env.parallel_env(**cfg["env"]))
     assert pol.model.use_sde
+
+
+def test_retraining_without_normalisation_into_a_folder_drops_its_old_normalizer(tmp_path):
+    train("ppo", tmp_path, "--normalize", "true")
+    assert (tmp_path / "ppo" / "normalizer.json").is_file()
+    cfg, folder = train("ppo", tmp_path, "--normalize", "false")
+    assert not (folder / "normalizer.json").exists()
+    assert load_checkpoint(folder, posc_env.parallel_env(**cfg["env"])).normalizer is None

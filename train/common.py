@@ -189,6 +189,7 @@ def save_run(
     from posc_env.rl.sb3 import ObsNormalizer, layout_record, save_checkpoint_part
 
     norm = ObsNormalizer.from_vecnormalize(venv) if isinstance(venv, VecNormalize) else None
+    drop_stale_normalizer(save_dir, norm)
     files = save_checkpoint_part(save_dir, model, norm)
     config = {
         "algo": algo,
@@ -200,6 +201,15 @@ def save_run(
     }
     (save_dir / "config.json").write_text(json.dumps(config, indent=2) + "\n")
     return config
+
+
+def drop_stale_normalizer(folder: Path, norm: Any) -> None:
+    """Without a normalizer, remove a ``normalizer.json`` an earlier run left in ``folder``
+    (``load_checkpoint`` refuses a normalizer that config.json does not expect)."""
+    from posc_env.rl.sb3 import NORMALIZER_FILE
+
+    if norm is None:
+        (folder / NORMALIZER_FILE).unlink(missing_ok=True)
 
 
 def provenance(args: Any, algo: str, argv: Any, total: int, wall: float) -> dict[str, Any]:
@@ -352,6 +362,7 @@ def train_independent(
     for a in agents:
         plain_learning_rate(models[a], args)
         norm = ObsNormalizer.from_vecnormalize(venvs[a]) if args.normalize else None
+        drop_stale_normalizer(save_dir / a, norm)
         files.update(save_checkpoint_part(save_dir / a, models[a], norm, prefix=f"{a}/"))
         total += int(models[a].num_timesteps)
     env = posc_env.parallel_env(**kwargs)

@@ -12,6 +12,13 @@ network (with a one-hot agent id in its input) acts for all of them. Writes Tens
 ``config.json`` (all arguments, the env, the git commit, wall time) to ``--save-dir`` (default:
 the run's own folder, ``runs/<run_name>``). The benchmark loads ``checkpoints/ppo_s<seed>``;
 only an explicit ``--save-dir checkpoints/ppo_s<seed>`` replaces it.
+
+The defaults from ``learning_rate`` to ``net_width`` and ``normalize``/``norm_reward`` are the
+best trial of the Optuna study ``results/tuning/ppo`` (``python -m train.tune --algo ppo``: 16
+trials x 150k agent-steps, floats rounded to 3 digits); they replaced hand-set ones (lr 3e-4
+constant, n_steps 128, 10 epochs, gamma 0.95, GAE 0.95, clip 0.2, no entropy, grad clip 0.5,
+width 64, VecNormalize on, 2M agent-steps) because they beat them on the study's objective at
+the training budget (results/tuning/README.md).
 """
 
 from __future__ import annotations
@@ -48,8 +55,9 @@ class Args:
     """'none', 'abs_sin' (d = |sin(0.01 t)|) or 'mixed' (copies alternate the two)"""
     mode: str = "shared"
     """'shared' (one network for all agents) or 'independent' (one learner per agent)"""
-    total_timesteps: int = 2_000_000
-    """agent-steps to train for (each env step of a copy counts 8, one per agent)"""
+    total_timesteps: int = 500_000
+    """agent-steps to train for (each env step of a copy counts 8, one per agent; 500k: the tuned
+    settings cost twice as much per step as the former defaults, which trained 2M)"""
     n_envs: int = 2
     """env copies run side by side (slots = 8 * n_envs)"""
     vector_env: str = "auto"
@@ -65,38 +73,38 @@ class Args:
     residual_scale: float = 2.0
     """with --residual: input magnitude that the correction 1.0 stands for (replaces
     action_scale; 2 = 10 % of action_scale, the reference's largest input is 14.1)"""
-    normalize: bool = True
-    """VecNormalize the observations (statistics saved with the checkpoint)"""
-    norm_reward: bool = True
+    normalize: bool = False
+    """VecNormalize the observations (statistics saved with the checkpoint; tuned: off)"""
+    norm_reward: bool = False
     """also VecNormalize the rewards (scale by a running std of the discounted return)"""
     reward_scale: float = 1.0
     """multiply the env's rewards by this before the learner sees them"""
-    learning_rate: float = 3e-4
+    learning_rate: float = 7.07e-4
     """Adam learning rate"""
-    lr_schedule: str = "constant"
+    lr_schedule: str = "linear"
     """'constant' or 'linear' (from learning_rate down to 0 over the run, rl-baselines3-zoo's
     linear_schedule)"""
-    n_steps: int = 128
+    n_steps: int = 32
     """steps per slot per rollout (rollout = n_steps * 8 * n_envs agent-steps)"""
     batch_size: int = 256
     """minibatch size"""
-    n_epochs: int = 10
+    n_epochs: int = 5
     """epochs over each rollout"""
-    gamma: float = 0.95
-    """discount factor (horizon ~20 steps = 8 s, the time scale of the tracking transient)"""
-    gae_lambda: float = 0.95
+    gamma: float = 0.99
+    """discount factor (horizon ~100 steps = 40 s)"""
+    gae_lambda: float = 0.92
     """GAE lambda"""
-    clip_range: float = 0.2
+    clip_range: float = 0.4
     """PPO clipping coefficient"""
-    ent_coef: float = 0.0
+    ent_coef: float = 4.73e-3
     """entropy bonus"""
     vf_coef: float = 0.5
     """value-loss weight"""
-    max_grad_norm: float = 0.5
+    max_grad_norm: float = 0.764
     """gradient-norm clip"""
     log_std_init: float = -2.0
     """initial log std of the Gaussian policy (std 0.14 of the action range, i.e. ~2.7 input)"""
-    net_width: int = 64
+    net_width: int = 128
     """units per hidden layer (two layers, separate policy and value networks)"""
     threads: int = 1
     """torch CPU threads"""

@@ -77,6 +77,8 @@ class Args:
     """trials sampled at random before TPE starts, and before the pruner prunes"""
     n_warmup_evaluations: int = 1
     """evaluations of a trial before the pruner may stop it"""
+    timeout: int = 0
+    """start no new trial after this many seconds (Optuna's timeout; 0: no limit)"""
     enqueue_defaults: bool = True
     """trial 0 runs the train script's current defaults (scored on the same budget)"""
     out: str = ""
@@ -118,17 +120,19 @@ def sample_ppo(trial: Any) -> dict[str, Any]:
 
 
 def sample_sac(trial: Any) -> dict[str, Any]:
-    """train.sac ``Args`` fields for one trial."""
+    """train.sac ``Args`` fields for one trial (at most the defaults' 2 gradient steps per
+    vector step, width at most 128: a first study with up to 8 gradient steps per vector step
+    and width 256 spent up to 343 s on a 30k-step trial)."""
     return {
         "learning_rate": trial.suggest_float("learning_rate", 1e-5, 3e-3, log=True),
         "batch_size": trial.suggest_categorical("batch_size", [64, 128, 256, 512]),
         "tau": trial.suggest_categorical("tau", [0.001, 0.005, 0.01, 0.02, 0.05]),
-        "train_freq": trial.suggest_categorical("train_freq", [1, 2, 4, 8]),
-        "gradient_steps": trial.suggest_categorical("gradient_steps", [1, 2, 4, 8]),
+        "train_freq": trial.suggest_categorical("train_freq", [1, 2, 4]),
+        "gradient_steps": trial.suggest_categorical("gradient_steps", [1, 2]),
         "learning_starts": trial.suggest_categorical("learning_starts", [0, 1000, 4000, 10000]),
         "use_sde": trial.suggest_categorical("use_sde", [False, True]),
         "gamma": trial.suggest_categorical("gamma", [0.9, 0.95, 0.98, 0.99]),
-        "net_width": trial.suggest_categorical("net_width", [64, 128, 256]),
+        "net_width": trial.suggest_categorical("net_width", [64, 128]),
         "norm_reward": trial.suggest_categorical("norm_reward", [True, False]),
     }
 
@@ -381,6 +385,8 @@ def study_record(study: Any, args: Args, budget: tuple[int, int], wall: float, a
         ),
         "budget": {
             "n_trials": budget[0],
+            "n_trials_run": len(study.trials),
+            "timeout_s": args.timeout or None,
             "agent_steps_per_trial": budget[1],
             "n_evaluations": args.n_evaluations,
             "eval_episodes": args.eval_episodes,
@@ -439,6 +445,7 @@ def tune(args: Args, argv: list[str] | None = None) -> dict[str, Any]:
     study.optimize(
         lambda t: run_trial(t, args, budget[1], env),
         n_trials=budget[0],
+        timeout=args.timeout or None,
         callbacks=[save],
         show_progress_bar=args.progress_bar,
     )
