@@ -177,6 +177,24 @@ LEARNERS = (
         "train.sac",
         quick=("--total-timesteps", "1024", "--learning-starts", "256", "--batch-size", "64"),
     ),
+    Learner(  # a correction on top of the certified reference, behind the shield
+        "residual",
+        "PPO residual on reference",
+        "train.ppo",
+        args=("--residual", "--exp-name", "residual", "--total-timesteps", "300000"),
+        quick=("--total-timesteps", "2048", "--n-steps", "64", "--batch-size", "256"),
+        load="posc_env.rl.residual:load_residual",
+        shield=False,  # the shield is part of the policy
+    ),
+    Learner(
+        "ppo_ind",
+        "PPO",
+        "train.ppo",
+        args=("--mode", "independent", "--exp-name", "ppo_ind", "--total-timesteps", "32768"),
+        quick=("--total-timesteps", "2048", "--n-steps", "64", "--batch-size", "64"),
+        sharing="independent",
+        shield=False,
+    ),
 )
 
 
