@@ -51,14 +51,13 @@ class NumpyBackend:
     empty = staticmethod(np.empty)
     permute = staticmethod(np.ndarray.transpose)
     copy = staticmethod(np.ndarray.copy)
-    amin = staticmethod(functools.partial(_min, axis=None))
-    amax = staticmethod(functools.partial(_max, axis=None))
-    total = staticmethod(functools.partial(_add, axis=None))
+    #: ``amin(a, axis=None)``, ``amax``, ``total``: the smallest, largest entry and the sum.
+    amin = staticmethod(_min)
+    amax = staticmethod(_max)
+    total = staticmethod(_add)
 
-    @staticmethod
-    def asarray(a: Any, dtype: Any = None) -> np.ndarray:
-        """``a`` as an array of this backend (numpy: ``np.asarray``)."""
-        return np.asarray(a, dtype=dtype)
+    #: ``asarray(a, dtype=None)``: ``a`` as an array of this backend.
+    asarray = staticmethod(np.asarray)
 
     @staticmethod
     def index(a: Any) -> Any:
@@ -70,20 +69,13 @@ class NumpyBackend:
         """A numpy view (numpy) or CPU copy (torch) of ``a``."""
         return np.asarray(a)
 
-    @staticmethod
-    def gather_rows(src: np.ndarray, idx: np.ndarray, out: np.ndarray | None = None) -> Any:
-        """``src[idx]`` along the first axis (indices valid by construction), into ``out``."""
-        return src.take(idx, axis=0, out=out, mode="clip")
-
-    @staticmethod
-    def min0(a: np.ndarray, axis: int, out: np.ndarray | None = None) -> np.ndarray:
-        """``min(0, a.min(axis))``."""
-        return _min(a, axis=axis, out=out, initial=0.0)
-
-    @staticmethod
-    def negate(m: np.ndarray) -> np.ndarray:
-        """``0 - m`` in place (+0.0 where ``m`` is 0)."""
-        return np.subtract(0.0, m, out=m)
+    #: ``take(src, idx, 0, out, "clip")``: ``src[idx]`` along axis 0 into ``out`` (indices
+    #: valid by construction; numpy's "clip" skips their check).
+    take = staticmethod(np.ndarray.take)
+    #: ``min0(a, axis, out=None)``: ``min(0, a.min(axis))``.
+    min0 = staticmethod(functools.partial(_min, initial=0.0))
+    #: ``negate(m, out=m)``: ``0 - m`` (+0.0 where ``m`` is 0).
+    negate = staticmethod(functools.partial(np.subtract, 0.0))
 
     @staticmethod
     def any0(a: np.ndarray) -> np.ndarray:
@@ -99,11 +91,6 @@ class NumpyBackend:
     def repeat_cols(a: np.ndarray, k: int) -> np.ndarray:
         """A (n, 1) array repeated to (n, k)."""
         return np.repeat(a, k, axis=1)
-
-    @staticmethod
-    def within(U: np.ndarray, b: float) -> bool:
-        """Whether every entry of ``U`` lies in ``[-b, b]`` (NaN does not)."""
-        return bool(_max(U, axis=None) <= b and _min(U, axis=None) >= -b)
 
     @staticmethod
     def any_reduceat(a: np.ndarray, starts: np.ndarray, agent_of: Any) -> np.ndarray:
@@ -184,8 +171,10 @@ class TorchBackend:
     def copyto(dst: Any, src: Any) -> None:
         dst.copy_(src)
 
-    def gather_rows(self, src: Any, idx: Any, out: Any = None) -> Any:
-        return self.torch.index_select(src, 0, idx, out=out)
+    def take(self, src: Any, idx: Any, axis: int, out: Any = None, mode: str = "clip") -> Any:
+        if out is None:
+            return self.torch.index_select(src, axis, idx)
+        return self.torch.index_select(src, axis, idx, out=out)
 
     def min0(self, a: Any, axis: int, out: Any = None) -> Any:
         m = self.torch.amin(a, dim=axis).clamp_(max=0.0)
@@ -195,8 +184,8 @@ class TorchBackend:
         return out
 
     @staticmethod
-    def negate(m: Any) -> Any:
-        return m.neg_().add_(0.0)  # -0.0 + 0.0 = +0.0, as numpy's 0.0 - m
+    def negate(m: Any, out: Any = None) -> Any:
+        return m.neg_().add_(0.0)  # in place; -0.0 + 0.0 = +0.0, as numpy's 0.0 - m
 
     def any0(self, a: Any) -> np.ndarray:
         return self.to_numpy(a.any(dim=0))
@@ -209,20 +198,14 @@ class TorchBackend:
     def repeat_cols(a: Any, k: int) -> Any:
         return a.repeat(1, k)
 
-    def amin(self, a: Any) -> float:
+    def amin(self, a: Any, axis: None = None) -> float:
         return float(self.torch.amin(a)) if a.numel() else float("inf")
 
-    def amax(self, a: Any) -> float:
+    def amax(self, a: Any, axis: None = None) -> float:
         return float(self.torch.amax(a)) if a.numel() else float("-inf")
 
-    def total(self, a: Any) -> float:
+    def total(self, a: Any, axis: None = None) -> float:
         return float(a.sum())
-
-    def within(self, U: Any, b: float) -> bool:
-        if not U.numel():
-            return True
-        lo, hi = self.torch.aminmax(U)
-        return bool(hi <= b) and bool(lo >= -b)  # NaN fails both
 
     def any_reduceat(self, a: Any, starts: Any, agent_of: Any) -> Any:
         n = len(starts)

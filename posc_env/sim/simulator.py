@@ -170,6 +170,7 @@ class Simulator:
         self._wcol: Any = None  # the generator column shared by all copies (_share_pattern)
         self._w_stale = False
         self._negative = False  # whether the last step had a negative state (_observe)
+        self._weighted = config.positivity_weight != 1.0
         if not be.is_numpy:
             self._to_device(be)
 
@@ -442,7 +443,7 @@ class Simulator:
         """``min(0, smallest state component)`` of each agent: (N, E), a fresh array."""
         be = self.backend
         if self._min_runs is None:
-            rows = be.gather_rows(X, self._min_rows, out=self._min_buf)
+            rows = be.take(X, self._min_rows, 0, self._min_buf, "clip")
             return be.min0(rows.reshape(self._min_shape), 0)
         out = be.empty((self.N, self.num_envs))
         for rows, agents, shape in self._min_runs:
@@ -655,7 +656,7 @@ class Simulator:
         ``who(copy, agent)`` gives the original action for the error message."""
         b = self.config.action_bound
         be = self.backend
-        if be.within(U, b):  # NaN fails
+        if be.amax(U, axis=None) <= b and be.amin(U, axis=None) >= -b:  # NaN fails both
             self._set_inputs(self._Z, U)
             self._clipped = self._noclip
             return
@@ -974,9 +975,9 @@ class Simulator:
             r = (err * err).reshape(N, l, E).sum(1)
         if self._negative:  # negative states last step: the agent minima first, and from
             m = self._most_negative(X)  # them min(0, min x), as good as min x for the checks
-            lo = be.amin(m)
+            lo = be.amin(m, axis=None)
         else:
-            m, lo = None, be.amin(X)
+            m, lo = None, be.amin(X, axis=None)
         if lo >= 0.0:
             viol = self._zero_ne
             dead = self._no_dead
@@ -986,17 +987,19 @@ class Simulator:
             if m is None:
                 m = self._most_negative(X)  # -v_i
             v2 = m * m
-            viol = be.negate(m)  # v_i = max(-min x, 0), +0.0 where none
+            viol = be.negate(m, out=m)  # v_i = max(-min x, 0), +0.0 where none
             if self.config.positivity == "terminate":
                 dead = be.any0(viol > self.config.positivity_tol)
             else:
                 dead = self._no_dead
-            if self.config.positivity_weight != 1.0:  # (x * 1.0 is x)
+            if self._weighted:  # (x * 1.0 is x)
                 v2 *= self.config.positivity_weight
             r += v2
         r *= -self.dt  # bitwise -(|e|^2 + weight v^2) dt, as the ParallelEnv
         lim = self._finite_limit
-        if not (lo >= -lim and be.amax(X) <= lim and math.isfinite(be.total(r))):
+        if not (
+            lo >= -lim and be.amax(X, axis=None) <= lim and math.isfinite(be.total(r, axis=None))
+        ):
             self._raise_non_finite(be.to_numpy(X), be.to_numpy(r))
         # Within range: the observations cast without overflow.
         stage = self._stage
@@ -1019,9 +1022,9 @@ class Simulator:
         # Gather (indices valid by construction: numpy's mode="clip" skips the check); the
         # observations are a transposed view of a pooled array.
         if self._obs_pool.size:
-            gathered = be.gather_rows(stage, self._gidx, out=self._obs_pool.take())
+            gathered = be.take(stage, self._gidx, 0, self._obs_pool.take(), "clip")
         else:  # small: a fresh array is cheaper than a pooled one
-            gathered = be.gather_rows(stage, self._gidx)
+            gathered = be.take(stage, self._gidx, 0, None, "clip")
         self._obs = gathered.T.reshape(E, N, self.obs_dim) if self.padded else gathered.T
         self._rewards = r.T
         self._last = (X, Y, err, y0, viol)
