@@ -163,6 +163,10 @@ class Learner:
         return getattr(importlib.import_module(module), fn)
 
 
+#: train.mappo's tiny budget for --quick: 2 batches of 4 copies x 8 steps (512 agent-steps).
+MARL_QUICK = ("--total-timesteps", "512", "--num-envs", "4", "--rollout-steps", "8",
+              "--minibatch-size", "16", "--n-epochs", "2")  # fmt: skip
+
 #: The RL rows of the benchmark, in table order.
 LEARNERS = (
     Learner(
@@ -176,6 +180,25 @@ LEARNERS = (
         "SAC",
         "train.sac",
         quick=("--total-timesteps", "1024", "--learning-starts", "256", "--batch-size", "64"),
+    ),
+    Learner(  # TorchRL's multi-agent PPO, critic on the global state (posc_env.rl.marl)
+        "mappo",
+        "MAPPO",
+        "train.mappo",
+        quick=MARL_QUICK,
+        load="posc_env.rl.marl:load_checkpoint",
+        sharing="shared per type",
+        shield=False,
+    ),
+    Learner(  # the same with a critic on the agent's own observation
+        "ippo",
+        "IPPO",
+        "train.mappo",
+        args=("--critic", "local"),
+        quick=MARL_QUICK,
+        load="posc_env.rl.marl:load_checkpoint",
+        sharing="shared per type",
+        shield=False,
     ),
     Learner(  # a correction on top of the certified reference, behind the shield
         "residual",

@@ -84,10 +84,10 @@ def test_default_output_is_untracked(tmp_path, monkeypatch, tiny_checkpoints):
 
 def test_train_all_runs_the_train_scripts(tmp_path):
     walls = compare.train_all(tmp_path, 1, quick=True, progress=False)
-    assert set(walls) == {"ppo_s0", "sac_s0"}
-    for name in walls:
-        cfg = json.loads((tmp_path / name / "config.json").read_text())
-        assert cfg["command"].startswith(f"python -m train.{name[:3]} --seed 0")
+    assert set(walls) == {f"{learner.key}_s0" for learner in compare.LEARNERS}
+    for learner in compare.LEARNERS:
+        cfg = json.loads((tmp_path / f"{learner.key}_s0" / "config.json").read_text())
+        assert cfg["command"].startswith(f"python -m {learner.script} --seed 0")
         assert cfg["env"] == compare.env_config()
 
 
