@@ -13,6 +13,11 @@ TensorBoard logs to ``runs/<run_name>``, and ``model.zip``, ``normalizer.json``,
 ``progress.csv`` and ``config.json`` to ``--save-dir`` (default: the run's own folder,
 ``runs/<run_name>``). The benchmark loads ``checkpoints/sac_s<seed>``; only an explicit
 ``--save-dir checkpoints/sac_s<seed>`` replaces it.
+
+The defaults are hand-set. The Optuna study ``results/tuning/sac`` (``python -m train.tune --algo
+sac``: 10 trials x 30k agent-steps) found a configuration better at 30k, but trained for the
+full 250k agent-steps it scored 1.60e6 on the study's objective against 3.6e4 for these
+defaults, so they stay (results/tuning/README.md).
 """
 
 from __future__ import annotations
