@@ -80,6 +80,9 @@ SHIPPED = "checkpoints"
 class Args:
     episodes: int = 20
     """evaluation episodes per policy (per training seed for the RL rows; 3 with --quick)"""
+    robust_episodes: int = 10
+    """episodes per plant perturbation level in the robustness section (each its own plants;
+    at most --episodes): half the nominal count keeps the main job within 5 minutes"""
     train_seeds: int = 3
     """training seeds per RL algorithm (checkpoints <algo>_s0 ... _s<n-1>)"""
     eval_seed: int = 10_000
@@ -230,7 +233,7 @@ def reference_entries(published: bool = True) -> tuple[list[Entry], str | None]:
         return [], f"reference controller unavailable: {exc}"
     out = []
     for fb in ("output", "state"):
-        for gains in ("designed", "paper") if published else ("designed",):
+        for gains in ("designed", "published") if published else ("designed",):
             out.append(
                 Entry(
                     f"reference_{fb}_{gains}",
@@ -821,13 +824,15 @@ def run(args: Args) -> dict[str, Any]:
         published = nominal.scenario.published is not None
         entries, notes = all_entries(ckpt_root, args.train_seeds, env_cfg, published)
         out.mkdir(parents=True, exist_ok=True)
-        n_runs = sum(args.episodes * (len(e.build) if e.kind == "rl" else 1) for e in entries)
-        n_runs *= 1 + len(ROBUST_RELS)
+        n_runs = sum(len(e.build) if e.kind == "rl" else 1 for e in entries)
+        n_runs = n_runs * (args.episodes + len(ROBUST_RELS) * args.robust_episodes)
         with tqdm(total=n_runs, desc="episodes", disable=not args.progress_bar) as bar:
             policies = _policies(entries, env)
             scores = evaluate(entries, args.episodes, args.eval_seed, bar, env, policies)
             t_robust = time.perf_counter()
-            robust = evaluate_robust(entries, args.episodes, args.eval_seed, bar, env, policies)
+            robust = evaluate_robust(
+                entries, args.robust_episodes, args.eval_seed, bar, env, policies
+            )
             t_robust = time.perf_counter() - t_robust
         rows = aggregate(entries, scores, args.bootstrap, args.ci_seed)
         robust_rows = {
@@ -911,7 +916,8 @@ def run(args: Args) -> dict[str, Any]:
         "its observer running it; the shield uses the true, perturbed plant), on plants drawn "
         "by `posc_env.scenarios.perturb(paper, rel, seed=eval_seed + k)` (every nonzero entry "
         "of A_i, B_i, C_i, D_i within ±rel, signs and zeros kept, each agent its own draw); "
-        "episode k also resets with seed eval_seed + k. Same columns.",
+        f"episode k also resets with seed eval_seed + k; {args.robust_episodes} episodes per "
+        "level (k = 0 ... robust_episodes - 1). Same columns.",
         "",
         robustness_md(robust_rows, gamma),
     ]
@@ -975,14 +981,17 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     if args.quick:
         if not cli.given(argv, "episodes"):
             args.episodes = 3
+        if not cli.given(argv, "robust_episodes"):
+            args.robust_episodes = 2
         if not cli.given(argv, "bootstrap"):
             args.bootstrap = 200
     if not args.out:
         args.out = DEFAULT_OUT[args.quick]
     from posc_env.validation import check_integer
 
-    for name in ("episodes", "train_seeds", "bootstrap"):
+    for name in ("episodes", "robust_episodes", "train_seeds", "bootstrap"):
         check_integer(getattr(args, name), name.replace("_", "-"), minimum=1)
+    args.robust_episodes = min(args.robust_episodes, args.episodes)
     return run(args)
 
 
