@@ -154,7 +154,7 @@ class PositiveConsensusEnv(ParallelEnv):
     >>> env.observation_space("agent_1")
     Box([-inf -inf -inf -inf -inf -inf -inf   0.], [inf inf inf inf inf inf inf  7.], (8,), float32)
     >>> env.action_space("agent_1")
-    Box(-1000.0, 1000.0, (1,), float32)
+    Box(-300.0, 300.0, (1,), float32)
     >>> sorted(infos["agent_1"])
     ['action_clipped', 'd', 'e', 'graph', 'positivity_violation', 't', 'y', 'y0']
 
