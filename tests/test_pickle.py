@@ -123,12 +123,13 @@ def _checkpoint_policy():
     pytest.importorskip("stable_baselines3")
     from posc_env.rl.sb3 import load_checkpoint
 
-    return load_checkpoint("checkpoints/ppo_s0")
+    return load_checkpoint("checkpoints/sac_s0")  # a shipped checkpoint with a normalizer
 
 
 @pytest.mark.parametrize("how", ROUND_TRIPS)
 def test_sb3_policies_and_normalizer_round_trip(how):
     pol = _checkpoint_policy()
+    assert pol.normalizer is not None
     env = posc_env.parallel_env(**{**_bench_env(), "max_cycles": 5})
     obs, _ = env.reset(seed=0)
     back = ROUND_TRIPS[how](pol)
