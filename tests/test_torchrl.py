@@ -139,3 +139,31 @@ def test_native_env_partial_reset_of_running_copies_is_refused():
     td["_reset"] = torch.tensor([[True], [False], [False]])
     with pytest.raises(ValidationError, match=r"reset: copies \[0\] are mid-episode"):
         env.reset(td)
+
+
+def _wrapped_env():
+    """A module-level factory: TorchRL's ParallelEnv pickles it into its worker processes."""
+    return PettingZooWrapper(posc_env.parallel_env(max_cycles=5, agent_names="type"))
+
+
+def test_torchrl_parallel_env_in_subprocesses():
+    """TorchRL's ``ParallelEnv`` (worker processes: the env travels pickled) steps two copies
+    through episode ends, and starts from the same states as its serial twin with one seed."""
+    from torchrl.envs import ParallelEnv, SerialEnv
+
+    par = ParallelEnv(2, _wrapped_env)
+    try:
+        par.set_seed(3)
+        td = par.rollout(8, break_when_any_done=False)
+    finally:
+        par.close()
+    assert td.batch_size == torch.Size([2, 8])
+    assert td["type1", "observation"].shape[:3] == (2, 8, 3)
+    assert bool(td["next", "done"].any())  # max_cycles 5: an episode ended and reset
+    ser = SerialEnv(2, _wrapped_env)
+    ser.set_seed(3)
+    ser_td = ser.rollout(8, break_when_any_done=False)
+    for group in ("type1", "type2", "type3"):
+        first, ser_first = td[group, "observation"][:, 0], ser_td[group, "observation"][:, 0]
+        torch.testing.assert_close(first, ser_first, rtol=0, atol=0)
+        assert not torch.equal(first[0], first[1])  # the copies were seeded apart
