@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import operator
 from typing import Any
 
 import gymnasium
@@ -225,9 +226,13 @@ class PositiveConsensusEnv(ParallelEnv):
         self._index = dict(lay.index)
         self._agent_set: set[str] = set()
         self._obs_slices = [
-            (a, int(lay.starts[i]), int(lay.starts[i + 1])) for i, a in enumerate(lay.names)
+            (a, slice(int(lay.starts[i]), int(lay.starts[i + 1]))) for i, a in enumerate(lay.names)
         ]
         self._act_shapes = [(int(m),) for m in sim.engine.m]
+        # The actions in agent order, in one C call (itemgetter returns a tuple from 2 keys).
+        self._actions_of = (
+            operator.itemgetter(*self.possible_agents) if len(self.possible_agents) > 1 else None
+        )
         self.state_space = lay.state_space
         self._renderer: Any = None
         self._history: list[tuple[float, dict[str, Any]]] = []
@@ -344,7 +349,7 @@ class PositiveConsensusEnv(ParallelEnv):
 
     def _observations(self) -> dict[str, Array]:
         row = self.sim.observations[0]
-        return {a: row[s:e] for a, s, e in self._obs_slices}
+        return {a: row[s] for a, s in self._obs_slices}
 
     def _action_of(self, actions: dict[str, Any]) -> Any:
         names = self.possible_agents
@@ -364,7 +369,8 @@ class PositiveConsensusEnv(ParallelEnv):
                 if missing
                 else f"actions: unexpected key(s) {extra}"
             )
-        vals = [actions[a] for a in self.possible_agents]
+        get = self._actions_of
+        vals = get(actions) if get is not None else [actions[a] for a in self.possible_agents]
         # Fast path: every action already an array of the right shape.
         try:
             if [v.shape for v in vals] == self._act_shapes:

@@ -11,6 +11,7 @@ common loop (the previous step's results dropped) runs on two or three arrays.
 
 from __future__ import annotations
 
+import functools
 import math
 import sys
 from typing import Any
@@ -59,6 +60,8 @@ class BufferPool:
         self.dtype = np.dtype(dtype)
         self.size = size if self.dtype.itemsize * math.prod(self.shape) >= POOL_MIN_BYTES else 0
         self._bufs: list[np.ndarray] = []
+        if not self.size:  # nothing pooled: take is np.empty itself (no Python frame)
+            self.take = functools.partial(np.empty, self.shape, self.dtype)  # type: ignore[method-assign]
 
     def take(self) -> np.ndarray:
         """An array of the pool's shape that no one else refers to (contents unspecified)."""

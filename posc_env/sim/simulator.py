@@ -59,6 +59,10 @@ MIN_RUNS = 8
 RUNS_MIN_COPIES = 128
 #: and staged observation rows closer than this many elements (rows x copies) are cast as one.
 STAGE_GAP = 4096
+#: The smallest and largest entry of arrays up to this size (entries of the state or the inputs
+#: of all copies) are read with ``argmin``/``argmax`` and ``item``, a third of a ufunc reduction's
+#: fixed cost (numpy; the same entry, NaN first as the reduction's NaN).
+ARG_REDUCE_UP_TO = 4096
 #: Small problems (few copies of a small scenario) run as two dense products per step, one for
 #: the state (agents, generator and pattern at once) and one for everything the observations
 #: and rewards read, when that costs at most this many multiply-adds per step: there a numpy
@@ -171,6 +175,10 @@ class Simulator:
         self._w_stale = False
         self._negative = False  # whether the last step had a negative state (_observe)
         self._weighted = config.positivity_weight != 1.0
+        self._disturbed = not self.disturbance.is_zero
+        self._by_arg = be.is_numpy and E * max(self.S, self.M) <= ARG_REDUCE_UP_TO
+        self._no_viol = [0.0] * N  # agent_infos' lists of an unclipped, nonnegative step
+        self._no_clip = [False] * N
         if not be.is_numpy:
             self._to_device(be)
 
@@ -613,7 +621,6 @@ class Simulator:
             raise ValidationError("step() called before reset()")
         Zo = self._Z
         Z = self._zpool.take()
-        X = Z[self._sl["x"]]
         fused = self._fused
         matmul = self.backend.matmul
         if fused:  # agents, generator (the first copy's graph) and pattern in one product
@@ -624,8 +631,8 @@ class Simulator:
                     Z[dst] = mat @ Zo[src]
                 else:
                     matmul(mat, Zo[src], out=Z[dst])
-        if not self.disturbance.is_zero:
-            self._disturb(Zo, X)
+        if self._disturbed:
+            self._disturb(Zo, Z[self._sl["x"]])
         if self._gen:
             self._step_generator(Zo, Z, fused)
         else:
@@ -634,9 +641,11 @@ class Simulator:
             self._x0 = Z[self._sl["x0"]]
         else:
             self._x0 = self._P @ self._x0
-        self._k += 1
-        if self._sync is not None:
+        if self._sync is not None:  # every copy at step _sync (a fill is cheaper than += 1)
             self._sync += 1
+            self._k.fill(self._sync)
+        else:
+            self._k += 1
         self._Z = Z
         dead = self._observe()
         max_cycles = self.config.max_cycles
@@ -656,7 +665,11 @@ class Simulator:
         ``who(copy, agent)`` gives the original action for the error message."""
         b = self.config.action_bound
         be = self.backend
-        if be.amax(U, axis=None) <= b and be.amin(U, axis=None) >= -b:  # NaN fails both
+        if self._by_arg:  # (argmax and argmin find the first NaN)
+            hi, lo = U.item(U.argmax()), U.item(U.argmin())
+        else:
+            hi, lo = be.amax(U, axis=None), be.amin(U, axis=None)
+        if hi <= b and lo >= -b:  # NaN fails both
             self._set_inputs(self._Z, U)
             self._clipped = self._noclip
             return
@@ -713,11 +726,13 @@ class Simulator:
     def _set_inputs(self, Z: Array, U: Array) -> None:
         """Write the stacked inputs ``U`` (M, E) into their two blocks of ``Z``."""
         u, u2 = self._sl["u"], self._sl["u2"]
-        m1 = u.stop - u.start
         copyto = self.backend.copyto
+        if u2.stop == u2.start:  # one block
+            copyto(Z[u], U)
+            return
+        m1 = u.stop - u.start
         copyto(Z[u], U[:m1])
-        if u2.stop > u2.start:
-            copyto(Z[u2], U[m1:])
+        copyto(Z[u2], U[m1:])
 
     def _inputs(self, Z: Array) -> Array:
         """The stacked inputs (M, E) held in ``Z``, as a numpy array."""
@@ -929,7 +944,6 @@ class Simulator:
         matmul = be.matmul
         X = Z[sl["x"]]
         Y = Z[sl["y"]]
-        nb = Z[sl["nb"]]
         graphs = self._graph
         # Copies in step with one deterministic schedule share their graph.
         uniform = (self._sync is not None and self._shared_schedule) or (
@@ -952,6 +966,7 @@ class Simulator:
             elif self._gen:
                 w2 = Z[sl["w"]].reshape(self.n0, -1)
                 matmul(self._C0, w2, out=Z[sl["c0w"]].reshape(l, -1))
+        nb = Z[sl["nb"]]
         if uniform:  # (the fused product wrote the neighbour terms already)
             if self._sparse_graph:
                 nb[...] = (self._Lneg[g] @ Y.reshape(N, l * E)).reshape(N * l, E)
@@ -973,11 +988,12 @@ class Simulator:
             r = err * err
         else:
             r = (err * err).reshape(N, l, E).sum(1)
+        by_arg = self._by_arg
         if self._negative:  # negative states last step: the agent minima first, and from
             m = self._most_negative(X)  # them min(0, min x), as good as min x for the checks
-            lo = be.amin(m, axis=None)
+            lo = m.item(m.argmin()) if by_arg else be.amin(m, axis=None)
         else:
-            m, lo = None, be.amin(X, axis=None)
+            m, lo = None, X.item(X.argmin()) if by_arg else be.amin(X, axis=None)
         if lo >= 0.0:
             viol = self._zero_ne
             dead = self._no_dead
@@ -998,7 +1014,9 @@ class Simulator:
         r *= -self.dt  # bitwise -(|e|^2 + weight v^2) dt, as the ParallelEnv
         lim = self._finite_limit
         if not (
-            lo >= -lim and be.amax(X, axis=None) <= lim and math.isfinite(be.total(r, axis=None))
+            lo >= -lim
+            and (X.item(X.argmax()) if by_arg else be.amax(X, axis=None)) <= lim
+            and math.isfinite(be.total(r, axis=None))
         ):
             self._raise_non_finite(be.to_numpy(X), be.to_numpy(r))
         # Within range: the observations cast without overflow.
@@ -1107,8 +1125,8 @@ class Simulator:
         l = self.l
         ys = Y.reshape(self.N, l)
         es = err.reshape(self.N, l)
-        v = viol[:, 0].tolist()
-        c = self._clipped[:, 0].tolist()
+        v = self._no_viol if viol is self._zero_ne else viol[:, 0].tolist()
+        c = self._no_clip if self._clipped is self._noclip else self._clipped[:, 0].tolist()
         infos = {
             a: {
                 "t": t,
