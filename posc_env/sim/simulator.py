@@ -176,6 +176,8 @@ class Simulator:
         self._negative = False  # whether the last step had a negative state (_observe)
         self._weighted = config.positivity_weight != 1.0
         self._disturbed = not self.disturbance.is_zero
+        # -dt: a 0-d array multiplies a numpy array faster than a Python float (the same value)
+        self._neg_dt = np.array(-self.dt, dtype=np.float64) if be.is_numpy else -self.dt
         self._by_arg = be.is_numpy and E * max(self.S, self.M) <= ARG_REDUCE_UP_TO
         self._no_viol = [0.0] * N  # agent_infos' lists of an unclipped, nonnegative step
         self._no_clip = [False] * N
@@ -966,15 +968,14 @@ class Simulator:
             elif self._gen:
                 w2 = Z[sl["w"]].reshape(self.n0, -1)
                 matmul(self._C0, w2, out=Z[sl["c0w"]].reshape(l, -1))
-        nb = Z[sl["nb"]]
         if uniform:  # (the fused product wrote the neighbour terms already)
             if self._sparse_graph:
-                nb[...] = (self._Lneg[g] @ Y.reshape(N, l * E)).reshape(N * l, E)
+                Z[sl["nb"]] = (self._Lneg[g] @ Y.reshape(N, l * E)).reshape(N * l, E)
             elif not self._fused:
-                matmul(self._Lneg[g], Y.reshape(N, l * E), out=nb.reshape(N, l * E))
+                matmul(self._Lneg[g], Y.reshape(N, l * E), out=Z[sl["nb"]].reshape(N, l * E))
         else:
             Yg = Y.reshape(N, l, E)
-            nb3 = nb.reshape(N, l, E)
+            nb3 = Z[sl["nb"]].reshape(N, l, E)
             for g in np.unique(graphs):
                 cols = np.flatnonzero(graphs == g)
                 k, cols = len(cols), be.index(cols)
@@ -1011,7 +1012,7 @@ class Simulator:
             if self._weighted:  # (x * 1.0 is x)
                 v2 *= self.config.positivity_weight
             r += v2
-        r *= -self.dt  # bitwise -(|e|^2 + weight v^2) dt, as the ParallelEnv
+        r *= self._neg_dt  # bitwise -(|e|^2 + weight v^2) dt, as the ParallelEnv
         lim = self._finite_limit
         if not (
             lo >= -lim
@@ -1138,7 +1139,8 @@ class Simulator:
                 "positivity_violation": vi,
                 "action_clipped": ci,
             }
-            for a, yi, ei, vi, ci in zip(self.layout.names, ys, es, v, c, strict=True)
+            # (N of each by construction; strict=True would cost a microsecond a step)
+            for a, yi, ei, vi, ci in zip(self.layout.names, ys, es, v, c, strict=False)
         }
         if full or (full is None and self.config.infos == "full"):
             for info, (s, e) in zip(infos.values(), self._x_bounds, strict=True):
