@@ -323,9 +323,9 @@ sb3 = pytest.importorskip("posc_env.rl.sb3")
 
 @pytest.fixture
 def ckpt(tmp_path):
-    """A copy of a shipped checkpoint (ppo_s0) that tests may damage."""
-    dst = tmp_path / "ppo"
-    shutil.copytree("checkpoints/ppo_s0", dst)
+    """A copy of a shipped checkpoint with a normalizer (sac_s0) that tests may damage."""
+    dst = tmp_path / "sac"
+    shutil.copytree("checkpoints/sac_s0", dst)
     return dst
 
 
@@ -355,16 +355,25 @@ def test_shipped_checkpoints_load_pickle_free(monkeypatch):
     monkeypatch.setattr(pickle, "loads", refuse)
     monkeypatch.setattr(pickle, "load", refuse)
     monkeypatch.setattr(cloudpickle, "loads", refuse)
-    for d in sorted(Path("checkpoints").iterdir()):
+    from posc_env.rl import marl
+
+    folders = sorted(Path("checkpoints").iterdir())
+    assert {d.name.rsplit("_s", 1)[0] for d in folders} >= {"ppo", "sac", "mappo", "ippo"}
+    for d in folders:
+        cfg = json.loads((d / "config.json").read_text())
+        if cfg["algo"] in ("mappo", "ippo"):  # TorchRL's networks: weights.npz, no pickle
+            assert marl.load_checkpoint(d) is not None
+            continue
         pol = sb3.load_checkpoint(d)
-        assert pol.normalizer is not None and pol.normalizer.obs_dim == 16
+        if cfg["normalize"]:
+            assert pol.normalizer is not None and pol.normalizer.obs_dim == 16
 
 
 def test_converted_checkpoints_give_the_actions_they_gave():
     """The normalizer.json of a shipped checkpoint holds the pickled statistics exactly (JSON
     floats round-trip), so its actions are those of the pickle-era loader."""
-    pol = sb3.load_checkpoint("checkpoints/ppo_s0")
-    data = json.loads(Path("checkpoints/ppo_s0/normalizer.json").read_text())
+    pol = sb3.load_checkpoint("checkpoints/sac_s0")
+    data = json.loads(Path("checkpoints/sac_s0/normalizer.json").read_text())
     np.testing.assert_array_equal(pol.normalizer.mean, np.array(data["mean"]))
     obs = np.zeros((1, 16), dtype=np.float32)
     obs[0, 8] = 1.0
@@ -380,7 +389,7 @@ def test_missing_normalizer_is_refused(ckpt):
 
 
 def test_foreign_normalizer_is_refused(ckpt):
-    shutil.copy("checkpoints/ppo_s1/normalizer.json", ckpt / "normalizer.json")
+    shutil.copy("checkpoints/sac_s1/normalizer.json", ckpt / "normalizer.json")
     with pytest.raises(ValidationError, match=r"normalizer\.json: its SHA-256 differs .* replaced"):
         sb3.load_checkpoint(ckpt)
 
@@ -394,9 +403,9 @@ def test_normalizer_where_none_was_trained_is_refused(ckpt):
 
 
 def test_swapped_algorithm_is_refused(ckpt):
-    shutil.copy("checkpoints/sac_s0/model.zip", ckpt / "model.zip")
-    match = r"model\.zip: the policy class is not .*ActorCriticPolicy, the ppo policy that"
-    with pytest.raises(ValidationError, match=match + r" config\.json names \(it is a sac model\)"):
+    shutil.copy("checkpoints/ppo_s0/model.zip", ckpt / "model.zip")
+    match = r"model\.zip: the policy class is not .*SACPolicy, the sac policy that"
+    with pytest.raises(ValidationError, match=match + r" config\.json names \(it is a ppo model\)"):
         sb3.load_checkpoint(ckpt)
 
 
