@@ -276,6 +276,7 @@ class MarlPolicy:
         self.layout = layout
         self.module = TensorDictSequential(*self.actors.values())
         self.agents = [a for _, agents, _, _ in layout.groups for a in agents]
+        self._known = frozenset(self.agents)
         self._numpy = {g: _numpy_net(a) for g, a in self.actors.items()}
 
     def _deterministic(self, g: str, obs: Array) -> Array:
@@ -303,7 +304,7 @@ class MarlPolicy:
         missing = [a for a in self.agents if a not in observation]
         if missing:
             raise ValidationError(f"observations: missing agent(s) {missing}")
-        unknown = [a for a in observation if a not in set(self.agents)]
+        unknown = [a for a in observation if a not in self._known]
         if unknown:
             raise ValidationError(f"observations: unknown agent(s) {unknown}")
         obs = {

@@ -344,7 +344,12 @@ class SharedPolicyVecEnv(VecEnv):
         self.n_copies = sum(c.num_envs for c in copies)
         self._offsets = np.cumsum([0] + [c.num_envs for c in copies])
         super().__init__(self.n_copies * N, lay.observation_space, lay.action_space)
-        self._tables = {}  # obs_dim -> (src, dst, one-hot) gathers of one padded copy
+        # Padded copy entries -> shared-layout slots, one copy flattened (every copy pads to
+        # the same obs_dim: the layouts are equal).
+        D, sd = copies[0].obs_dim, lay.obs_dim
+        self._src = np.concatenate([i * D + s for i, s in enumerate(lay.src)])
+        self._dst = np.concatenate([i * sd + d[:-1] for i, d in enumerate(lay.dst)])
+        self._onehot = np.array([i * sd + d[-1] for i, d in enumerate(lay.dst)])
         self._ret = np.zeros(self.num_envs)
         self._len = np.zeros(self.n_copies, dtype=int)
         self._t0 = time.perf_counter()
@@ -465,17 +470,11 @@ class SharedPolicyVecEnv(VecEnv):
 
     def _encode(self, obs: Array) -> Array:
         """Padded per-copy observations (E, N, D) -> shared-layout slots (E * N, obs_dim)."""
-        E, N, D = obs.shape
-        lay, sd = self.layout, self.layout.obs_dim
-        if D not in self._tables:
-            src = np.concatenate([i * D + s for i, s in enumerate(lay.src)])
-            dst = np.concatenate([i * sd + d[:-1] for i, d in enumerate(lay.dst)])
-            onehot = np.array([i * sd + d[-1] for i, d in enumerate(lay.dst)])
-            self._tables[D] = (src, dst, onehot)
-        src, dst, onehot = self._tables[D]
+        E, N, _ = obs.shape
+        sd = self.layout.obs_dim
         out = np.zeros((E, N * sd), dtype=np.float32)
-        out[:, dst] = obs.reshape(E, -1)[:, src]
-        out[:, onehot] = 1.0
+        out[:, self._dst] = obs.reshape(E, -1)[:, self._src]
+        out[:, self._onehot] = 1.0
         return out.reshape(E * N, sd)
 
 
