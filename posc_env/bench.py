@@ -32,6 +32,13 @@ Measures, each as the median of several timed repeats (the spread is reported to
   :class:`posc_env.rl.sb3.SharedPolicyVecEnv` over a vector_env against the same class over
   ParallelEnvs, same hyperparameters (needs the ``rl`` extra; skipped without it).
 
+The same-run ratios (``parallel_env`` / MPE2, the step / the bare product, torch / numpy) are
+medians of *interleaved pairs*: each repeat times ours and then the reference back to
+back, and the row gives the median, min and max of the per-pair ratios (``repeats`` = pairs).
+The machine is shared, so its load drifts over seconds; timing all of one side and then all of
+the other let that drift into the ratio (44x..53x run to run against MPE2), while the two runs
+of a pair see nearly the same load.
+
 BLAS runs single-threaded unless ``--blas-threads`` says otherwise (the script re-executes
 itself with ``OPENBLAS_NUM_THREADS``): the products are small, and on a 2-core shared machine
 BLAS threads made N = 100 up to 9x slower. Progress goes to stderr, the table to stdout,
@@ -50,7 +57,7 @@ import subprocess
 import sys
 import time
 import tracemalloc
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -69,18 +76,34 @@ def _log(msg: str) -> None:
     print(f"[bench {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
 
 
-def _repeat(run: Callable[[], tuple[float, float]], repeats: int) -> dict[str, Any]:
-    """``run() -> (units, seconds)``; median, min and max of units/s over ``repeats`` runs."""
-    rates = []
+Run = Callable[[], tuple[float, float]]
+
+
+def _stats(xs: Sequence[float]) -> dict[str, Any]:
+    """Median, min, max and count of ``xs``."""
+    return {"median": statistics.median(xs), "min": min(xs), "max": max(xs), "repeats": len(xs)}
+
+
+def _interleaved(runs: Sequence[Run], repeats: int) -> list[list[float]]:
+    """Units/s of each ``run() -> (units, seconds)``, interleaved: every repeat calls
+    ``runs[0]``, ``runs[1]``, ... back to back, so the runs of one repeat share the machine's
+    load of the moment. ``out[i][k]`` is run i's rate in repeat k."""
+    rates: list[list[float]] = [[] for _ in runs]
     for _ in range(repeats):
-        units, secs = run()
-        rates.append(units / secs)
-    return {
-        "median": statistics.median(rates),
-        "min": min(rates),
-        "max": max(rates),
-        "repeats": repeats,
-    }
+        for run, out in zip(runs, rates, strict=True):
+            units, secs = run()
+            out.append(units / secs)
+    return rates
+
+
+def _repeat(run: Run, repeats: int) -> dict[str, Any]:
+    """``run() -> (units, seconds)``; median, min and max of units/s over ``repeats`` runs."""
+    return _stats(_interleaved([run], repeats)[0])
+
+
+def _pair_ratio(a: Sequence[float], b: Sequence[float]) -> dict[str, Any]:
+    """Median, min and max of the pairwise ratios ``a[k] / b[k]`` (``repeats`` = pairs)."""
+    return _stats([x / y for x, y in zip(a, b, strict=True)])
 
 
 def _timed_steps(step: Callable[[int], None], budget: float, min_steps: int) -> tuple[int, float]:
@@ -109,35 +132,37 @@ def _dict_env_rate(env: Any, actions: list[dict[str, Any]], budget: float) -> tu
 
 
 def bench_parallel(budget: float, repeats: int) -> list[dict[str, Any]]:
-    out = []
+    """parallel_env on the paper with random and with zero actions, and MPE2's simple_spread;
+    the random-action repeats are interleaved with MPE2's and the ratio row is the median of
+    the pairwise ratios (module docstring)."""
     env = posc_env.parallel_env()
     for a in env.possible_agents:
         env.action_space(a).seed(0)
     rand = [{a: env.action_space(a).sample() for a in env.possible_agents} for _ in range(POOL)]
     zero = [{a: np.zeros(env.action_space(a).shape, np.float32) for a in env.possible_agents}]
-    for label, pool in (("random actions", rand), ("zero actions", zero)):
-        _log(f"parallel_env paper, {label}")
-        r = _repeat(lambda pool=pool: _dict_env_rate(env, pool, budget), repeats)
-        out.append(
-            {"bench": "parallel_env", "config": f"paper N=8, {label}", "unit": "steps/s", **r}
-        )
-    row = bench_mpe2(budget, repeats)
-    if row is not None:
-        out.append(row)
-        ratio = out[0]["median"] / row["median"]  # random actions against random actions
-        _log(f"parallel_env / mpe2 simple_spread (same run): {ratio:.1f}x")
-        out.append(
-            {
-                "bench": "parallel_env",
-                "config": "paper N=8 / mpe2 simple_spread N=8 (same run, medians)",
-                "unit": "ratio",
-                "median": ratio,
-                "min": ratio,
-                "max": ratio,
-                "repeats": 1,
-            }
-        )
-    return out
+
+    def ours(pool: list[dict[str, Any]]) -> Run:
+        return lambda: _dict_env_rate(env, pool, budget)
+
+    def row(label: str, r: dict[str, Any]) -> dict[str, Any]:
+        return {"bench": "parallel_env", "config": f"paper N=8, {label}", "unit": "steps/s", **r}
+
+    mpe2 = _mpe2(budget)
+    tail: list[dict[str, Any]] = []
+    if mpe2 is None:
+        _log("parallel_env paper, random actions")
+        r_rand = _repeat(ours(rand), repeats)
+    else:
+        run, mpe, name = mpe2
+        _log(f"parallel_env paper, random actions, interleaved with mpe2 {name} N=8")
+        a, b = _interleaved([ours(rand), run], repeats)
+        mpe.close()
+        r_rand = _stats(a)
+        config = "paper N=8 / mpe2 simple_spread N=8 (same run, medians)"
+        tail = [_mpe2_row(name, _stats(b)), _ratio_row("parallel_env", config, a, b)]
+    _log("parallel_env paper, zero actions")
+    r_zero = _repeat(ours(zero), repeats)
+    return [row("random actions", r_rand), row("zero actions", r_zero), *tail]
 
 
 #: MPE2's simple_spread module names, newest first (mpe2 1.2 ships v4; earlier releases v3).
@@ -161,9 +186,10 @@ def mpe2_simple_spread() -> tuple[Any, str] | tuple[None, str]:
     return None, f"mpe2 {version} has none of {', '.join(MPE2_SPREAD)}"
 
 
-def bench_mpe2(budget: float, repeats: int, max_cycles: int = 3000) -> dict[str, Any] | None:
-    """Steps/s of MPE2's ``simple_spread`` with N = 8 and random actions (pre-sampled pool);
-    ``None`` (and a message saying why) when mpe2 or its env is missing."""
+def _mpe2(budget: float, max_cycles: int = 3000) -> tuple[Run, Any, str] | None:
+    """A timed run of MPE2's ``simple_spread`` with N = 8 and random actions (pre-sampled
+    pool), the env (to close) and the module's name; ``None`` (and a message saying why) when
+    mpe2 or its env is missing."""
     module, name = mpe2_simple_spread()
     if module is None:
         _log(f"{name}: the MPE2 row is skipped")
@@ -173,9 +199,10 @@ def bench_mpe2(budget: float, repeats: int, max_cycles: int = 3000) -> dict[str,
     for a in mpe.possible_agents:
         mpe.action_space(a).seed(0)
     pool = [{a: mpe.action_space(a).sample() for a in mpe.possible_agents} for _ in range(POOL)]
-    _log(f"mpe2 {name} N=8, random actions")
-    r = _repeat(lambda: _dict_env_rate(mpe, pool, budget), repeats)
-    mpe.close()
+    return (lambda: _dict_env_rate(mpe, pool, budget)), mpe, name
+
+
+def _mpe2_row(name: str, r: dict[str, Any]) -> dict[str, Any]:
     return {
         "bench": "parallel_env",
         "config": "mpe2 simple_spread N=8, random actions",
@@ -183,6 +210,19 @@ def bench_mpe2(budget: float, repeats: int, max_cycles: int = 3000) -> dict[str,
         "mpe2_env": name,
         **r,
     }
+
+
+def bench_mpe2(budget: float, repeats: int, max_cycles: int = 3000) -> dict[str, Any] | None:
+    """Steps/s of MPE2's ``simple_spread`` with N = 8 and random actions (pre-sampled pool),
+    on its own; ``None`` (and a message saying why) when mpe2 or its env is missing."""
+    mpe2 = _mpe2(budget, max_cycles)
+    if mpe2 is None:
+        return None
+    run, mpe, name = mpe2
+    _log(f"mpe2 {name} N=8, random actions")
+    r = _repeat(run, repeats)
+    mpe.close()
+    return _mpe2_row(name, r)
 
 
 # --- vector_env -----------------------------------------------------------------------------------
@@ -266,6 +306,12 @@ def bench_vector(
 
 def _random_rate(venv: Any, budget: float, repeats: int, label: str) -> dict[str, Any]:
     """Agent-steps/s of ``venv`` with random actions (a pre-sampled pool, on its device)."""
+    _log(label)
+    return _repeat(_random_run(venv, budget), repeats)
+
+
+def _random_run(venv: Any, budget: float) -> Run:
+    """A timed run of ``venv`` with random actions (a pre-sampled pool, on its device)."""
     E, N = venv.num_envs, venv.N
     rng = np.random.default_rng(0)
     b = venv.action_bound
@@ -283,8 +329,7 @@ def _random_rate(venv: Any, budget: float, repeats: int, label: str) -> dict[str
         sync()
         return k * E * N, time.perf_counter() - t0
 
-    _log(label)
-    return _repeat(run, repeats)
+    return run
 
 
 def _synchronise(venv: Any) -> Callable[[], None]:
@@ -298,11 +343,16 @@ def _synchronise(venv: Any) -> Callable[[], None]:
 
 
 def bare_product(venv: Any, budget: float, repeats: int) -> dict[str, Any]:
-    """The bare-product limit of a batched step: a preallocated dense product of the stacked
-    one-step matrix of the whole state, ``(S + n0 N + n0) x (M + S + n0 N + n0)`` (inputs,
-    agents, generator, pattern), times the ``(., E)`` stacked state, in agent-steps/s (one
-    product = one step of E copies of N agents). Nothing else: no observation, reward, check
-    or bookkeeping."""
+    """The bare-product limit of a batched step (:func:`_bare_run`), in agent-steps/s."""
+    return _repeat(_bare_run(venv, budget), repeats)
+
+
+def _bare_run(venv: Any, budget: float) -> Run:
+    """A timed run of the bare-product limit of a batched step: a preallocated dense product
+    of the stacked one-step matrix of the whole state, ``(S + n0 N + n0) x (M + S + n0 N +
+    n0)`` (inputs, agents, generator, pattern), times the ``(., E)`` stacked state, counted in
+    agent-steps (one product = one step of E copies of N agents). Nothing else: no
+    observation, reward, check or bookkeeping."""
     E, N = venv.num_envs, venv.N
     state = venv.S + (venv.n0 * N if venv.config.reference == "generator" else 0) + venv.n0
     rng = np.random.default_rng(0)
@@ -315,34 +365,43 @@ def bare_product(venv: Any, budget: float, repeats: int) -> dict[str, Any]:
         return k * E * N, secs
 
     _log(f"bare product {A.shape} @ {Z.shape}")
-    return _repeat(run, repeats)
+    return run
 
 
 def bench_limit(budget: float, repeats: int, N: int = 8, E: int = 1024) -> list[dict[str, Any]]:
     """vector_env at N x E against the bare-product limit (:func:`bare_product`) and the torch
     backend on the CPU beside numpy, all in one run (issue 15: the step at >= 40 % of the
-    limit). The torch row is skipped without torch."""
+    limit). Every repeat times torch (cpu), the numpy step and the bare product back to back,
+    and each ratio row is the median of its pairs' ratios (module docstring). The torch rows
+    are skipped without torch."""
     venv = vector_env(E, scenario=_scenario(N), max_cycles=3000)
-    step = _random_rate(venv, budget, repeats, f"limit: vector_env N={N} num_envs={E}")
-    bare = bare_product(venv, budget, repeats)
-    rows = [
-        _row("vector_env", f"N={N} num_envs={E}: bare product of the stacked step", bare),
-        _ratio("vector_env", f"N={N} num_envs={E}: step / bare product", step, bare),
-    ]
+    runs = [_random_run(venv, budget), _bare_run(venv, budget)]
     try:
         tvenv = vector_env(E, scenario=_scenario(N), max_cycles=3000, backend="torch")
     except posc_env.ValidationError as exc:
         _log(f"torch-CPU row skipped: {exc}")
-        return rows
-    import torch
+        tvenv = None
+    else:
+        import torch
 
-    torch.set_num_threads(1)
-    label = f"limit: vector_env N={N} num_envs={E}, torch on the CPU"
-    cpu = _random_rate(tvenv, budget, repeats, label)
-    rows += [
-        _row("vector_env", f"N={N} num_envs={E}, random actions, torch (cpu)", cpu),
-        _ratio("vector_env", f"N={N} num_envs={E}: torch (cpu) / numpy (same run)", cpu, step),
+        torch.set_num_threads(1)
+        runs.insert(0, _random_run(tvenv, budget))
+    torch_note = ", torch on the CPU" if tvenv is not None else ""
+    _log(f"limit: vector_env N={N} num_envs={E}{torch_note}, interleaved with the bare product")
+    rates = _interleaved(runs, repeats)
+    step, bare = rates[-2:]
+    rows = [
+        _row("vector_env", f"N={N} num_envs={E}: bare product of the stacked step", _stats(bare)),
+        _ratio_row("vector_env", f"N={N} num_envs={E}: step / bare product", step, bare),
     ]
+    if tvenv is not None:
+        cpu = rates[0]
+        rows += [
+            _row("vector_env", f"N={N} num_envs={E}, random actions, torch (cpu)", _stats(cpu)),
+            _ratio_row(
+                "vector_env", f"N={N} num_envs={E}: torch (cpu) / numpy (same run)", cpu, step
+            ),
+        ]
     return rows
 
 
@@ -350,18 +409,11 @@ def _row(bench: str, config: str, r: dict[str, Any]) -> dict[str, Any]:
     return {"bench": bench, "config": config, "unit": "agent-steps/s", **r}
 
 
-def _ratio(bench: str, config: str, a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
-    x = a["median"] / b["median"]
-    _log(f"{config}: {x:.3f}")
-    return {
-        "bench": bench,
-        "config": config,
-        "unit": "ratio",
-        "median": x,
-        "min": x,
-        "max": x,
-        "repeats": 1,
-    }
+def _ratio_row(bench: str, config: str, a: Sequence[float], b: Sequence[float]) -> dict[str, Any]:
+    """The ratio row of interleaved rates ``a`` and ``b`` (median of the pairwise ratios)."""
+    r = _pair_ratio(a, b)
+    _log(f"{config}: {r['median']:.3f} (median of {r['repeats']} pairs)")
+    return {"bench": bench, "config": config, "unit": "ratio", **r}
 
 
 def torch_skip_reason(device: str) -> str | None:
@@ -380,7 +432,8 @@ def torch_skip_reason(device: str) -> str | None:
 
 def bench_torch(device: str, budget: float, repeats: int, quick: bool) -> list[dict[str, Any]]:
     """vector_env on the torch backend on ``device`` (N = 8 and 100; 1, 64, 1024 copies, or
-    1 and 4 with ``quick``), with the numpy rate of the largest size beside it (same run)."""
+    1 and 4 with ``quick``), with the numpy rate of the largest size beside it (same run,
+    interleaved: the ratio row is the median of the pairs' ratios, module docstring)."""
     import torch
 
     torch.set_num_threads(1)
@@ -391,13 +444,19 @@ def bench_torch(device: str, budget: float, repeats: int, quick: bool) -> list[d
         for E in copies:
             venv = vector_env(E, scenario=sc, max_cycles=3000, backend="torch", device=device)
             label = f"N={N} num_envs={E}, random actions, torch ({device})"
-            r = _random_rate(venv, budget, repeats, label)
-            rows.append({**_row("vector_env", label, r), "N": N, "num_envs": E})
-        base = _random_rate(
-            vector_env(E, scenario=sc, max_cycles=3000), budget, repeats, "numpy baseline"
-        )
-        rows.append(_row("vector_env", f"N={N} num_envs={E}, random actions, numpy", base))
-        rows.append(_ratio("vector_env", f"N={N} num_envs={E}: torch ({device}) / numpy", r, base))
+            runs = [_random_run(venv, budget)]
+            if E == copies[-1]:  # the numpy baseline, interleaved with the largest size
+                runs.append(_random_run(vector_env(E, scenario=sc, max_cycles=3000), budget))
+            _log(label + (", interleaved with numpy" if len(runs) > 1 else ""))
+            rates = _interleaved(runs, repeats)
+            rows.append({**_row("vector_env", label, _stats(rates[0])), "N": N, "num_envs": E})
+        torch_rates, base = rates
+        rows += [
+            _row("vector_env", f"N={N} num_envs={E}, random actions, numpy", _stats(base)),
+            _ratio_row(
+                "vector_env", f"N={N} num_envs={E}: torch ({device}) / numpy", torch_rates, base
+            ),
+        ]
     return rows
 
 

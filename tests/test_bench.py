@@ -79,3 +79,79 @@ def test_torch_cpu_rows_and_the_bare_product_limit(tmp_path, monkeypatch):
     rows = {r["config"]: r for r in bench.bench_limit(0.0, 1, E=8)}
     assert rows["N=8 num_envs=8: step / bare product"]["median"] > 0
     assert rows["N=8 num_envs=8: torch (cpu) / numpy (same run)"]["median"] > 0
+
+
+# --- interleaved pairs: fake runs, deterministic rates (no clock) ---------------------------------
+
+
+def _fake_run(rates, log=None, name=None):
+    """A ``run() -> (units, seconds)`` giving ``rates`` in turn (1 second each)."""
+    it = iter(rates)
+
+    def run():
+        if log is not None:
+            log.append(name)
+        return next(it), 1.0
+
+    return run
+
+
+def test_interleaved_times_the_runs_back_to_back_in_every_repeat():
+    log = []
+    a, b = bench._interleaved(
+        [_fake_run([10, 20, 30], log, "a"), _fake_run([1, 2, 3], log, "b")], repeats=3
+    )
+    assert (a, b) == ([10, 20, 30], [1, 2, 3])
+    assert log == ["a", "b", "a", "b", "a", "b"]
+
+
+def test_pairwise_ratio_of_proportional_rates():
+    a, b = bench._interleaved([_fake_run([10, 20, 30]), _fake_run([1, 2, 3])], repeats=3)
+    assert bench._stats(a) == {"median": 20, "min": 10, "max": 30, "repeats": 3}
+    assert bench._pair_ratio(a, b) == {"median": 10, "min": 10, "max": 10, "repeats": 3}
+
+
+def test_the_ratio_row_is_the_median_of_the_pairs_not_the_ratio_of_the_medians():
+    # Pairs 10/1, 20/10, 90/3: ratios 10, 2, 30 -> median 10; the medians' ratio is 20/3.
+    a, b = [10.0, 20.0, 90.0], [1.0, 10.0, 3.0]
+    row = bench._ratio_row("parallel_env", "x / y", a, b)
+    assert row == {
+        "bench": "parallel_env",
+        "config": "x / y",
+        "unit": "ratio",
+        "median": 10.0,
+        "min": 2.0,
+        "max": 30.0,
+        "repeats": 3,
+    }
+    assert bench._stats(a)["median"] / bench._stats(b)["median"] == pytest.approx(20 / 3)
+
+
+def test_repeat_is_one_run_interleaved_with_nothing():
+    assert bench._repeat(_fake_run([4, 1, 2, 8]), 4) == {
+        "median": 3,
+        "min": 1,
+        "max": 8,
+        "repeats": 4,
+    }
+
+
+def test_pair_ratio_needs_as_many_rates_on_each_side():
+    with pytest.raises(ValueError, match="shorter"):
+        bench._pair_ratio([1.0, 2.0], [1.0])
+
+
+def test_bench_parallel_pairs_mpe2_with_the_random_action_repeats():
+    pytest.importorskip("mpe2")
+    rows = {r["config"]: r for r in bench.bench_parallel(budget=0.0, repeats=3)}
+    ratio = rows["paper N=8 / mpe2 simple_spread N=8 (same run, medians)"]
+    assert ratio["unit"] == "ratio" and ratio["repeats"] == 3
+    assert 0 < ratio["min"] <= ratio["median"] <= ratio["max"]
+    for config in ("paper N=8, random actions", "mpe2 simple_spread N=8, random actions"):
+        assert rows[config]["repeats"] == 3 and rows[config]["median"] > 0
+
+
+def test_bench_limit_ratio_rows_count_the_pairs():
+    rows = {r["config"]: r for r in bench.bench_limit(0.0, 3, E=8)}
+    ratio = rows["N=8 num_envs=8: step / bare product"]
+    assert ratio["repeats"] == 3 and 0 < ratio["min"] <= ratio["median"] <= ratio["max"]
