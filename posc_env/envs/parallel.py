@@ -229,6 +229,7 @@ class PositiveConsensusEnv(ParallelEnv):
             (a, slice(int(lay.starts[i]), int(lay.starts[i + 1]))) for i, a in enumerate(lay.names)
         ]
         self._act_shapes = [(int(m),) for m in sim.engine.m]
+        self._act_lens = [int(m) for m in sim.engine.m]
         # The actions in agent order, in one C call (itemgetter returns a tuple from 2 keys).
         self._actions_of = (
             operator.itemgetter(*self.possible_agents) if len(self.possible_agents) > 1 else None
@@ -330,7 +331,8 @@ class PositiveConsensusEnv(ParallelEnv):
         if not self.agents:
             raise ValidationError("step() called on a finished episode; call reset() first")
         sim = self.sim
-        sim.put_inputs(self._stack_actions(actions), self._action_of(actions))
+        col = sim.input_column()  # the actions are stacked straight into the held inputs
+        sim.put_inputs(self._stack_actions(actions, col), self._action_of(actions), col is not None)
         dead, trunc = sim.advance()
         obs = self._observations()
         agents = self.agents
@@ -355,8 +357,9 @@ class PositiveConsensusEnv(ParallelEnv):
         names = self.possible_agents
         return lambda c, i: actions[names[i]]
 
-    def _stack_actions(self, actions: dict[str, Any]) -> Array:
-        """The actions as the stacked input (M, 1), checked for keys, shapes and types."""
+    def _stack_actions(self, actions: dict[str, Any], out: Array | None = None) -> Array:
+        """The actions as the stacked input (M, 1), checked for keys, shapes and types (into
+        ``out``, an (M,) float64 array, if given)."""
         if not isinstance(actions, dict):
             raise ValidationError(
                 f"actions must be a mapping agent -> array; found {type(actions).__name__}"
@@ -371,18 +374,25 @@ class PositiveConsensusEnv(ParallelEnv):
             )
         get = self._actions_of
         vals = get(actions) if get is not None else [actions[a] for a in self.possible_agents]
-        # Fast path: every action already an array of the right shape.
+        # Fast path: every action of the right length, and all of them one-dimensional (the
+        # stacked result is (M,): anything else raises or comes out 2-D, for the slow path).
         try:
-            if [v.shape for v in vals] == self._act_shapes:
-                return np.concatenate(vals, dtype=np.float64)[:, None]
-        except (AttributeError, TypeError, ValueError):
+            if list(map(len, vals)) == self._act_lens:
+                u = (
+                    np.concatenate(vals, dtype=np.float64)
+                    if out is None
+                    else np.concatenate(vals, out=out)
+                )
+                if u.ndim == 1:
+                    return u[:, None]
+        except (TypeError, ValueError):
             pass
-        return np.concatenate(
-            [
-                self._one_action(a, v, s)
-                for a, v, s in zip(self.possible_agents, vals, self._act_shapes, strict=True)
-            ]
-        )[:, None]
+        checked = [
+            self._one_action(a, v, s)
+            for a, v, s in zip(self.possible_agents, vals, self._act_shapes, strict=True)
+        ]
+        u = np.concatenate(checked) if out is None else np.concatenate(checked, out=out)
+        return u[:, None]
 
     @staticmethod
     def _one_action(agent: str, value: Any, shape: tuple[int]) -> Array:

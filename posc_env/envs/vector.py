@@ -39,7 +39,9 @@ Copies run on the last axis internally (a state is a ``(sum n_i, E)`` array and 
 matrix products for all copies at once), so the returned arrays are views whose copies axis is
 the fastest in memory; they are never modified after they are returned (arrays of past steps
 are reused only once nothing refers to them, see :mod:`posc_env.sim.buffers`). Use
-``np.ascontiguousarray`` where C order matters.
+``np.ascontiguousarray`` where C order matters. While all copies share the pattern and the
+time, ``infos["y0"]`` and ``infos["d"]`` are read-only broadcast views of one row (copy them to
+write into them).
 
 Automatic reset (gymnasium's "same-step" mode): when a copy's episode ends (truncation after
 ``max_cycles`` steps, or termination with ``positivity="terminate"``), ``step`` returns that

@@ -37,7 +37,7 @@ import scipy.sparse as sp
 from posc_env.errors import NonFiniteError, ValidationError
 from posc_env.model.discretisation import consensus_exponential
 from posc_env.model.topology import TIME_TOL, ExplicitSwitching, PeriodicSwitching
-from posc_env.sim.backend import NumpyBackend, TorchBackend
+from posc_env.sim.backend import NumpyBackend, TorchBackend, broadcast_rows
 from posc_env.sim.buffers import BufferPool, FreshBuffers
 from posc_env.sim.config import EnvConfig
 from posc_env.sim.engine import Engine
@@ -624,10 +624,10 @@ class Simulator:
         Zo = self._Z
         Z = self._zpool.take()
         fused = self._fused
-        matmul = self.backend.matmul
         if fused:  # agents, generator (the first copy's graph) and pattern in one product
-            matmul(self._Phi[int(self._graph[0])], Zo[self._fsrc], out=Z[self._fdst])
+            self.backend.dot(self._Phi[int(self._graph[0])], Zo[self._fsrc], out=Z[self._fdst])
         else:
+            matmul = self.backend.matmul
             for mat, src, dst in self._products:
                 if self.engine.sparse:
                     Z[dst] = mat @ Zo[src]
@@ -661,10 +661,13 @@ class Simulator:
 
     # --- stepping pieces ------------------------------------------------------------------------
 
-    def put_inputs(self, U: Array, who: Callable[[int, int], Any] | None = None) -> None:
+    def put_inputs(
+        self, U: Array, who: Callable[[int, int], Any] | None = None, held: bool = False
+    ) -> None:
         """Check the stacked inputs ``U`` (M, E), numeric (clipped to the action bound, NaN or
         infinite values refused naming the agent) and hold them as the next step's inputs.
-        ``who(copy, agent)`` gives the original action for the error message."""
+        ``who(copy, agent)`` gives the original action for the error message. ``held``: ``U``
+        is the column of :meth:`input_column` with the inputs already written into it."""
         b = self.config.action_bound
         be = self.backend
         if self._by_arg:  # (argmax and argmin find the first NaN)
@@ -672,10 +675,21 @@ class Simulator:
         else:
             hi, lo = be.amax(U, axis=None), be.amin(U, axis=None)
         if hi <= b and lo >= -b:  # NaN fails both
-            self._set_inputs(self._Z, U)
+            if not held:
+                self._set_inputs(self._Z, U)
             self._clipped = self._noclip
             return
         self._clip_inputs(be.float_copy(U), who)
+
+    def input_column(self) -> Array | None:
+        """Copy 0's next-step inputs: a writable (M,) view of the simulator's state for a
+        caller that writes its actions there itself (the ParallelEnv: one copy less a step),
+        then passes it to :meth:`put_inputs` with ``held=True``; ``None`` when the inputs are
+        not one block of rows (the split state update, :meth:`_plan_products`). A failed
+        :meth:`put_inputs` leaves it holding the refused values, which no step reads: the
+        next step's inputs are written before it advances."""
+        u, u2 = self._sl["u"], self._sl["u2"]
+        return self._Z[u, 0] if u2.start == u2.stop else None
 
     def _clip_inputs(self, U: Array, who: Any) -> None:
         """The slow path of the input check: name the first non-finite input, clip the rest."""
@@ -948,12 +962,14 @@ class Simulator:
         Y = Z[sl["y"]]
         graphs = self._graph
         # Copies in step with one deterministic schedule share their graph.
-        uniform = (self._sync is not None and self._shared_schedule) or (
-            graphs.min() == graphs.max()
+        uniform = (
+            E == 1
+            or (self._sync is not None and self._shared_schedule)
+            or graphs.min() == graphs.max()
         )
         g = int(graphs[0])
         if self._fused:  # outputs, C0 w_i, neighbour terms, errors and y0 in one product
-            matmul(self._F[g], Z[self._fdst], out=Z[self._ffdst])
+            be.dot(self._F[g], Z[self._fdst], out=Z[self._ffdst])
             y0 = Z[sl["y0"]]
         else:
             if eng.sparse:
@@ -1012,12 +1028,14 @@ class Simulator:
             if self._weighted:  # (x * 1.0 is x)
                 v2 *= self.config.positivity_weight
             r += v2
-        r *= self._neg_dt  # bitwise -(|e|^2 + weight v^2) dt, as the ParallelEnv
+        r *= self._neg_dt  # -(|e|^2 + weight v^2) dt
         lim = self._finite_limit
+        # r <= 0 or NaN entry by entry (e^2, v^2, weight >= 0, dt > 0): finite iff its
+        # smallest entry is (argmin finds the first NaN; the reduction propagates it).
         if not (
             lo >= -lim
             and (X.item(X.argmax()) if by_arg else be.amax(X, axis=None)) <= lim
-            and math.isfinite(be.total(r, axis=None))
+            and math.isfinite(r.item(r.argmin()) if by_arg else be.amin(r, axis=None))
         ):
             self._raise_non_finite(be.to_numpy(X), be.to_numpy(r))
         # Within range: the observations cast without overflow.
@@ -1090,7 +1108,7 @@ class Simulator:
             if self.disturbance.is_zero:
                 d = self._zero_eq
             else:
-                d = np.broadcast_to(self.disturbance(self._sync * h), (E, self.q))
+                d = broadcast_rows(self.disturbance(self._sync * h), E)
         else:
             t = self._k * h
             ks, inv = np.unique(self._k, return_inverse=True)
@@ -1104,7 +1122,7 @@ class Simulator:
         infos = {
             "t": t,
             "y": be.permute(Y.reshape(N, l, E), 2, 0, 1),
-            "y0": y0.T if y0.shape[1] == E else be.repeat_rows(y0.T, E),
+            "y0": y0.T if y0.shape[1] == E else be.broadcast_rows(y0.T, E),
             "e": be.permute(err.reshape(N, l, E), 2, 0, 1),
             "d": d,
             "graph": graph,
