@@ -88,6 +88,8 @@ class NumpyBackend:
     take = staticmethod(np.ndarray.take)
     #: ``min0(a, axis, out=None)``: ``min(0, a.min(axis))``.
     min0 = staticmethod(functools.partial(_min, initial=0.0))
+    #: ``square(a, out)``: ``a * a`` into ``out``.
+    square = staticmethod(np.square)
     #: ``negate(m, out=m)``: ``0 - m`` (+0.0 where ``m`` is 0).
     negate = staticmethod(functools.partial(np.subtract, 0.0))
 
@@ -142,6 +144,7 @@ class TorchBackend:
         self.float64 = torch.float64
         self.bool_ = torch.bool
         self.matmul = self.dot = torch.matmul
+        self.square = torch.square
         self.permute = torch.Tensor.permute
         self.copy = torch.Tensor.clone
 

@@ -168,6 +168,7 @@ class Simulator:
         self._no_dead.setflags(write=False)
         self._noclip = np.zeros((N, E), dtype=bool)
         self._noclip.setflags(write=False)
+        self._v2 = be.empty((N, E))  # the violations squared (_observe)
         self._np_randoms: list[np.random.Generator | None] = [None] * E
         self._np_random_seeds: list[Any] = [None] * E
         self.ready = False
@@ -1019,7 +1020,7 @@ class Simulator:
             self._negative = True
             if m is None:
                 m = self._most_negative(X)  # -v_i
-            v2 = m * m
+            v2 = be.square(m, out=self._v2)  # (scratch: never returned)
             viol = be.negate(m, out=m)  # v_i = max(-min x, 0), +0.0 where none
             if self.config.positivity == "terminate":
                 dead = be.any0(viol > self.config.positivity_tol)
@@ -1059,6 +1060,7 @@ class Simulator:
         # Gather (indices valid by construction: numpy's mode="clip" skips the check); the
         # observations are a transposed view of a pooled array.
         if self._obs_pool.size:
+            self._obs = None  # the last observations' array is free unless the caller holds it
             gathered = be.take(stage, self._gidx, 0, self._obs_pool.take(), "clip")
         else:  # small: a fresh array is cheaper than a pooled one
             gathered = be.take(stage, self._gidx, 0, None, "clip")
