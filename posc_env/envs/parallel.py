@@ -336,7 +336,7 @@ class PositiveConsensusEnv(ParallelEnv):
         dead, trunc = sim.advance()
         obs = self._observations()
         agents = self.agents
-        rewards = dict(zip(agents, sim.rewards[0].tolist(), strict=True))
+        rewards = dict(zip(agents, sim.rewards[0].tolist(), strict=False))  # N of each
         d, tr = bool(dead[0]), bool(trunc[0])
         terminations = dict.fromkeys(agents, d)
         truncations = dict.fromkeys(agents, tr)

@@ -253,6 +253,8 @@ class Simulator:
             r += size
         self._blocks = blocks
         self._sl = {k: slice(a, a + b) for k, (a, b) in blocks.items()}
+        # Copy 0's inputs as one (M,) view (input_column), where they are one block of rows.
+        self._u_block = (self._sl["u"], 0) if blocks["u2"][1] == 0 else None
         self._n_rows = r
         deg, zero = r, r + N  # staging-only rows, numbered after Z's
         sizes_obs = lay.sizes
@@ -689,8 +691,7 @@ class Simulator:
         not one block of rows (the split state update, :meth:`_plan_products`). A failed
         :meth:`put_inputs` leaves it holding the refused values, which no step reads: the
         next step's inputs are written before it advances."""
-        u, u2 = self._sl["u"], self._sl["u2"]
-        return self._Z[u, 0] if u2.start == u2.stop else None
+        return None if self._u_block is None else self._Z[self._u_block]
 
     def _clip_inputs(self, U: Array, who: Any) -> None:
         """The slow path of the input check: name the first non-finite input, clip the rest."""
@@ -874,13 +875,17 @@ class Simulator:
             if fused and nxt > end + tol:  # the fused product did it all
                 return
             if self._wcol is not None:  # one column for all copies; Z's rows written on demand
-                W = self._wcol.reshape(self.n0, self.N, 1)
-                if nxt >= end - tol:
-                    W = self._apply_generator(W, int(self._graph[0]), h)
+                K = self._K[int(self._graph[0])] if nxt >= end - tol else None
+                if K is not None:  # (as _apply_generator's product, without its reshapes)
+                    self._wcol = K @ self._wcol
                 else:
-                    for g, s in self._pieces(self._sched[0], t):
-                        W = self._apply_generator(W, g, s)
-                self._wcol = W.reshape(-1, 1)
+                    W = self._wcol.reshape(self.n0, self.N, 1)
+                    if nxt >= end - tol:
+                        W = self._apply_generator(W, int(self._graph[0]), h)
+                    else:
+                        for g, s in self._pieces(self._sched[0], t):
+                            W = self._apply_generator(W, g, s)
+                    self._wcol = W.reshape(-1, 1)
                 self._w_stale = True
             elif nxt >= end - tol:
                 W, Wn = self._w3(Zo), self._w3(Z)
@@ -1001,7 +1006,7 @@ class Simulator:
         if self._fused:
             err = Z[sl["e"]]  # (N l, E)
         else:
-            err = (Y.reshape(N, l, E) - y0[None]).reshape(N * l, E)
+            err = Y - y0 if l == 1 else (Y.reshape(N, l, E) - y0[None]).reshape(N * l, E)
         if l == 1:
             r = err * err
         else:
