@@ -158,7 +158,7 @@ def bench_parallel(budget: float, repeats: int) -> list[dict[str, Any]]:
         a, b = _interleaved([ours(rand), run], repeats)
         mpe.close()
         r_rand = _stats(a)
-        config = "paper N=8 / mpe2 simple_spread N=8 (same run, medians)"
+        config = "paper N=8 / mpe2 simple_spread N=8 (same run, median of pairs)"
         tail = [_mpe2_row(name, _stats(b)), _ratio_row("parallel_env", config, a, b)]
     _log("parallel_env paper, zero actions")
     r_zero = _repeat(ours(zero), repeats)

@@ -144,7 +144,7 @@ def test_pair_ratio_needs_as_many_rates_on_each_side():
 def test_bench_parallel_pairs_mpe2_with_the_random_action_repeats():
     pytest.importorskip("mpe2")
     rows = {r["config"]: r for r in bench.bench_parallel(budget=0.0, repeats=3)}
-    ratio = rows["paper N=8 / mpe2 simple_spread N=8 (same run, medians)"]
+    ratio = rows["paper N=8 / mpe2 simple_spread N=8 (same run, median of pairs)"]
     assert ratio["unit"] == "ratio" and ratio["repeats"] == 3
     assert 0 < ratio["min"] <= ratio["median"] <= ratio["max"]
     for config in ("paper N=8, random actions", "mpe2 simple_spread N=8, random actions"):

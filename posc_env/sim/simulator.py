@@ -1144,9 +1144,11 @@ class Simulator:
         """Copy 0's infos of the last step as the ParallelEnv's ``{agent: {key: value}}``
         (with ``"x"`` if ``full``; default: the config's ``infos`` mode)."""
         X, Y, err, y0, viol = self._last
-        t = float(self._k[0]) * self.dt
+        k = self._sync if self._sync is not None else int(self._k[0])
+        t = k * self.dt  # (as float(k) * dt)
         g = int(self._graph[0])
-        d = np.array(self.disturbance(t), dtype=float)  # writable, shared by all agents
+        # writable, shared by all agents
+        d = np.array(self.disturbance(t), dtype=float) if self._disturbed else np.zeros(self.q)
         y0 = y0[:, 0]
         l = self.l
         ys = Y.reshape(self.N, l)
