@@ -304,12 +304,6 @@ def bench_vector(
     return out
 
 
-def _random_rate(venv: Any, budget: float, repeats: int, label: str) -> dict[str, Any]:
-    """Agent-steps/s of ``venv`` with random actions (a pre-sampled pool, on its device)."""
-    _log(label)
-    return _repeat(_random_run(venv, budget), repeats)
-
-
 def _random_run(venv: Any, budget: float) -> Run:
     """A timed run of ``venv`` with random actions (a pre-sampled pool, on its device)."""
     E, N = venv.num_envs, venv.N

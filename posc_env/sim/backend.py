@@ -34,12 +34,12 @@ __all__ = ["BACKENDS", "NumpyBackend", "TorchBackend", "broadcast_rows", "make_b
 #: The accepted ``backend`` names.
 BACKENDS = ("numpy", "torch")
 
-_min, _max, _add = np.minimum.reduce, np.maximum.reduce, np.add.reduce
+_min, _max = np.minimum.reduce, np.maximum.reduce
 
 
 def broadcast_rows(a: np.ndarray, k: int) -> np.ndarray:
     """A row ((n,) or (1, n)) seen as (k, n): a read-only view with stride 0 between rows, as
-    ``np.broadcast_to``'s, without its argument handling (0.4 against 2.3 us, measured)."""
+    ``np.broadcast_to``'s, without its argument handling (about 1 against 2.3 us, measured)."""
     row = np.ascontiguousarray(a).reshape(-1)
     view = np.ndarray((k, row.size), row.dtype, row, 0, (0, row.itemsize))
     view.flags.writeable = False
@@ -65,10 +65,9 @@ class NumpyBackend:
     empty = staticmethod(np.empty)
     permute = staticmethod(np.ndarray.transpose)
     copy = staticmethod(np.ndarray.copy)
-    #: ``amin(a, axis=None)``, ``amax``, ``total``: the smallest, largest entry and the sum.
+    #: ``amin(a, axis=None)``, ``amax``: the smallest and largest entry.
     amin = staticmethod(_min)
     amax = staticmethod(_max)
-    total = staticmethod(_add)
 
     #: ``asarray(a, dtype=None)``: ``a`` as an array of this backend.
     asarray = staticmethod(np.asarray)
@@ -217,9 +216,6 @@ class TorchBackend:
 
     def amax(self, a: Any, axis: None = None) -> float:
         return float(self.torch.amax(a)) if a.numel() else float("-inf")
-
-    def total(self, a: Any, axis: None = None) -> float:
-        return float(a.sum())
 
     def any_reduceat(self, a: Any, starts: Any, agent_of: Any) -> Any:
         n = len(starts)
