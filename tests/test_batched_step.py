@@ -69,3 +69,19 @@ def test_no_shared_column_when_copies_differ():
     assert venv._wcol is None
     venv.reset(seed=0)
     assert venv._wcol is not None
+
+
+def test_shared_pattern_and_disturbance_rows_are_read_only_views_of_one_row():
+    venv = posc_env.vector_env(40, max_cycles=10, disturbance="abs_sin", dt=0.4)
+    venv.reset(seed=0)
+    _, _, _, _, infos = venv.step(np.zeros(venv.action_space.shape))
+    env = posc_env.parallel_env(max_cycles=10, disturbance="abs_sin", dt=0.4)
+    env.reset(seed=0)
+    _, _, _, _, inf = env.step({a: np.zeros(1) for a in env.agents})
+    for key in ("y0", "d"):
+        rows = infos[key]
+        assert rows.shape == (40, len(inf["agent_1"][key])) and not rows.flags.writeable
+        np.testing.assert_allclose(rows, np.broadcast_to(inf["agent_1"][key], rows.shape))
+        with pytest.raises(ValueError, match="read-only"):
+            rows[0, 0] = 1.0
+        assert rows.copy().flags.writeable  # a copy is the caller's own

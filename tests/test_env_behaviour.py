@@ -201,6 +201,10 @@ def test_disturbance_kwarg_overrides_scenario():
         ({"agent_5": [np.inf]}, r"agent_5: action contains NaN or infinite values"),
         ({"agent_2": [1.0, 2.0]}, r"agent_2: action has shape \(2,\); expected \(1,\)"),
         ({"agent_2": "fast"}, r"agent_2: action is not numeric: 'fast'"),
+        # right length but not one-dimensional, or a scalar: the slow path names the shape
+        ({"agent_4": np.zeros((1, 1))}, r"agent_4: action has shape \(1, 1\); expected \(1,\)"),
+        ({"agent_7": np.array([[0.5]] * 1)}, r"agent_7: action has shape \(1, 1\)"),
+        ({"agent_1": "a"}, r"agent_1: action is not numeric: 'a'"),
     ],
 )
 def test_bad_actions(actions, message):
@@ -293,3 +297,28 @@ def test_callable_disturbance_checked_during_run():
     with pytest.raises(ValidationError, match=r"disturbance: d\(t=.*\)\[0\] = .* is negative"):
         for _ in range(4):
             env.step({a: np.zeros(1) for a in env.agents})
+
+
+def test_a_refused_step_leaves_no_trace_and_lists_step_as_arrays():
+    # The ParallelEnv stacks its actions straight into the simulator's input rows: a step
+    # refused there (NaN) must not change what the next step does, and actions given as lists,
+    # tuples or scalars must give the arrays' results bitwise.
+    a, b = posc_env.parallel_env(infos="full"), posc_env.parallel_env(infos="full")
+    a.reset(seed=3)
+    b.reset(seed=3)
+    rng = np.random.default_rng(0)
+    for k in range(30):
+        acts = {ag: rng.uniform(-400, 400, 1) for ag in a.agents}  # some clipped
+        if k % 7 == 3:
+            bad = dict(acts, agent_5=np.array([np.nan]))
+            with pytest.raises(ValidationError, match="agent_5: action contains NaN"):
+                a.step(bad)
+        kinds = [list, tuple, lambda v: float(v[0]), lambda v: v.reshape(1)]
+        other = {ag: kinds[(i + k) % 4](v) for i, (ag, v) in enumerate(acts.items())}
+        ra, rb = a.step(acts), b.step(other)
+        for part_a, part_b in zip(ra[:4], rb[:4], strict=True):
+            for ag in a.possible_agents:
+                np.testing.assert_array_equal(part_a[ag], part_b[ag])
+        for ag in a.possible_agents:
+            assert ra[4][ag]["action_clipped"] == rb[4][ag]["action_clipped"]
+            np.testing.assert_array_equal(ra[4][ag]["x"], rb[4][ag]["x"])
