@@ -356,6 +356,7 @@ def test_shipped_checkpoints_load_pickle_free(monkeypatch):
     monkeypatch.setattr(pickle, "load", refuse)
     monkeypatch.setattr(cloudpickle, "loads", refuse)
     from posc_env.rl import marl
+    from posc_env.rl.residual import load_residual
 
     folders = sorted(Path("checkpoints").iterdir())
     assert {d.name.rsplit("_s", 1)[0] for d in folders} >= {"ppo", "sac", "mappo", "ippo"}
@@ -363,6 +364,9 @@ def test_shipped_checkpoints_load_pickle_free(monkeypatch):
         cfg = json.loads((d / "config.json").read_text())
         if cfg["algo"] in ("mappo", "ippo"):  # TorchRL's networks: weights.npz, no pickle
             assert marl.load_checkpoint(d) is not None
+            continue
+        if cfg["args"].get("residual"):  # the reference plus the loaded correction
+            assert load_residual(d).residual is not None
             continue
         pol = sb3.load_checkpoint(d)
         if cfg["normalize"]:

@@ -21,7 +21,7 @@ from posc_env.rl.residual import (
     load_residual,
     reference_design,
 )
-from posc_env.rl.sb3 import SharedPolicy
+from posc_env.rl.sb3 import SharedPolicy, load_checkpoint
 from train import ppo
 
 ENV = {**configs.get("bench-v0"), "max_cycles": 6}
@@ -123,6 +123,13 @@ def test_errors(tmp_path):
     (plain / "config.json").write_text(json.dumps(saved))
     with pytest.raises(ValidationError, match="not a residual checkpoint"):
         load_residual(plain, posc_env.parallel_env(**ENV))
+    # The generic loader would give the correction alone: it refuses and names the right one.
+    with pytest.raises(
+        ValidationError,
+        match=r"config\.json: a residual checkpoint \(train\.ppo --residual\): .* load it "
+        r"with posc_env\.rl\.residual\.load_residual",
+    ):
+        load_checkpoint(folder, posc_env.parallel_env(**ENV))
     with pytest.raises(ValidationError, match="only --mode shared"):
         train(tmp_path, "--mode", "independent")
     with pytest.raises(ValidationError, match="--vector-env true is not supported"):

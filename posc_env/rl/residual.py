@@ -194,9 +194,10 @@ def load_residual(path: str | Path, env: Any = None) -> ResidualPolicy:
         If the checkpoint was not trained with ``--residual``, and for every defect
         :func:`~posc_env.rl.sb3.load_checkpoint` finds.
     """
-    from posc_env.rl.sb3 import _config, load_checkpoint
+    from posc_env.rl.sb3 import _config, load_model_policy
 
-    cfg, cfg_file = _config(Path(path))
+    path = Path(path)
+    cfg, cfg_file = _config(path)
     if not cfg.get("args", {}).get("residual", False):
         raise ValidationError(
             f"{cfg_file}: not a residual checkpoint (args.residual is not true); load it with "
@@ -206,4 +207,4 @@ def load_residual(path: str | Path, env: Any = None) -> ResidualPolicy:
         import posc_env
 
         env = posc_env.parallel_env(**cfg["env"])
-    return ResidualPolicy(load_checkpoint(path, env), ResidualController(env))
+    return ResidualPolicy(load_model_policy(path, cfg, cfg_file, env), ResidualController(env))

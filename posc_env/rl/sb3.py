@@ -1099,7 +1099,9 @@ def load_checkpoint(
         algorithm (its policy class); a model or env whose observation/action layout differs
         from the recorded one; a truncated or corrupted zip or JSON file; missing keys; NaN or
         infinite weights; a checkpoint without checksums (written before them: see
-        :func:`convert_checkpoint`).
+        :func:`convert_checkpoint`); a residual checkpoint (``train.ppo --residual``), whose
+        model is only a correction to the reference controller: load it with
+        :func:`posc_env.rl.residual.load_residual`.
 
     Notes
     -----
@@ -1126,6 +1128,22 @@ def load_checkpoint(
     """
     path = Path(path)
     cfg, cfg_file = _config(path)
+    if cfg.get("args", {}).get("residual", False):
+        raise ValidationError(
+            f"{cfg_file}: a residual checkpoint (train.ppo --residual): its model is a "
+            "correction on top of the reference controller, not a policy; load it with "
+            "posc_env.rl.residual.load_residual"
+        )
+    return load_model_policy(path, cfg, cfg_file, env)
+
+
+def load_model_policy(
+    path: Path, cfg: dict[str, Any], cfg_file: Path, env: PositiveConsensusEnv | None
+) -> SharedPolicy | IndependentPolicy:
+    """The policy of the SB3 model(s) in checkpoint folder ``path`` whose ``config.json``
+    ``cfg_file`` reads ``cfg`` (:func:`load_checkpoint` without its residual check: a
+    residual checkpoint's model is the correction :func:`~posc_env.rl.residual.load_residual`
+    adds to the reference)."""
     algo = cfg["algo"]
     if env is None:
         from posc_env import parallel_env
