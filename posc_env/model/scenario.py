@@ -28,6 +28,23 @@ from posc_env.validation import (
     check_real_scalar,
 )
 
+#: The constructor arguments of :class:`Scenario`, each kept as the attribute of that name
+#: (:meth:`Scenario.replace`; the file format, :mod:`posc_env.scenarios`, has all but
+#: ``published``).
+FIELDS = (
+    "agents",
+    "pattern",
+    "graphs",
+    "switching",
+    "disturbance",
+    "generator_gain",
+    "w0",
+    "x0_range",
+    "gamma",
+    "published",
+    "name",
+)
+
 
 @dataclass(frozen=True, eq=False)
 class Scenario:
@@ -173,22 +190,7 @@ class Scenario:
 
     def replace(self, **changes: Any) -> Scenario:
         """A copy with some constructor arguments changed (re-checked)."""
-        args = {
-            k: getattr(self, k)
-            for k in (
-                "agents",
-                "pattern",
-                "graphs",
-                "switching",
-                "disturbance",
-                "generator_gain",
-                "w0",
-                "x0_range",
-                "gamma",
-                "published",
-                "name",
-            )
-        }
+        args = {k: getattr(self, k) for k in FIELDS}
         args.update(changes)
         return Scenario(**args)
 

@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from posc_env.errors import ValidationError
-from posc_env.model.scenario import Scenario
+from posc_env.model.scenario import FIELDS, Scenario
 from posc_env.model.systems import Agent, Pattern
 from posc_env.validation import check_keys
 
@@ -152,18 +152,9 @@ def __getattr__(name: str) -> Any:
 
 # --- plain data -------------------------------------------------------------------------------
 
-_TOP_FIELDS = {
-    "name",
-    "agents",
-    "pattern",
-    "graphs",
-    "switching",
-    "disturbance",
-    "generator_gain",
-    "w0",
-    "x0_range",
-    "gamma",
-}
+#: A spec's top-level fields: the Scenario's constructor arguments but the published gains
+#: (a scenario read from a file has none).
+_TOP_FIELDS = set(FIELDS) - {"published"}
 
 
 _AGENT_FIELDS_ORDER = ("name", "A", "B", "C", "D")
