@@ -194,7 +194,7 @@ def load_residual(path: str | Path, env: Any = None) -> ResidualPolicy:
         If the checkpoint was not trained with ``--residual``, and for every defect
         :func:`~posc_env.rl.sb3.load_checkpoint` finds.
     """
-    from posc_env.rl.sb3 import _config, load_model_policy
+    from posc_env.rl.sb3 import _config, _load_policy
 
     path = Path(path)
     cfg, cfg_file = _config(path)
@@ -207,4 +207,4 @@ def load_residual(path: str | Path, env: Any = None) -> ResidualPolicy:
         import posc_env
 
         env = posc_env.parallel_env(**cfg["env"])
-    return ResidualPolicy(load_model_policy(path, cfg, cfg_file, env), ResidualController(env))
+    return ResidualPolicy(_load_policy(path, cfg, cfg_file, env), ResidualController(env))

@@ -1134,10 +1134,10 @@ def load_checkpoint(
             "correction on top of the reference controller, not a policy; load it with "
             "posc_env.rl.residual.load_residual"
         )
-    return load_model_policy(path, cfg, cfg_file, env)
+    return _load_policy(path, cfg, cfg_file, env)
 
 
-def load_model_policy(
+def _load_policy(
     path: Path, cfg: dict[str, Any], cfg_file: Path, env: PositiveConsensusEnv | None
 ) -> SharedPolicy | IndependentPolicy:
     """The policy of the SB3 model(s) in checkpoint folder ``path`` whose ``config.json``
