@@ -30,7 +30,7 @@ from posc_env.errors import InputTypeError, ValidationError
 #: Longest accepted name.
 NAME_MAX = 64
 #: The name grammar: letters, digits, ``_ - .``; first character not a dot.
-NAME_RE = re.compile(r"[A-Za-z0-9_\-][A-Za-z0-9_.\-]{0,%d}" % (NAME_MAX - 1))
+NAME_RE = re.compile(rf"[A-Za-z0-9_\-][A-Za-z0-9_.\-]{{0,{NAME_MAX - 1}}}")
 
 
 def check_name(name: Any, what: str = "name") -> str:
