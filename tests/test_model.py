@@ -44,7 +44,7 @@ def test_agent_checks(args, message):
 
 
 def test_agent_name_and_flat_columns():
-    with pytest.raises(ValidationError, match=r"agent name must be a non-empty string; found ''"):
+    with pytest.raises(ValidationError, match=r"agent name '' is not a valid name: it is empty"):
         Agent("", A, B, C, D)
     a = Agent("a", A, [0, 1], C, [1, 0])  # flat lists are columns for one input
     assert a.B.shape == (2, 1) and a.D.shape == (2, 1) and (a.n, a.m, a.l, a.q) == (2, 1, 1, 1)

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from posc_env.errors import ValidationError
+from posc_env.files import check_name
 from posc_env.validation import Array, as_matrix, check_metzler, check_nonnegative, check_shape
 
 #: Eigenvalues of A0 with real part above ``-EIG_TOL`` count as "not negative".
@@ -34,7 +35,10 @@ class Agent:
     Parameters
     ----------
     name : str
-        Agent name, used in every message and as the PettingZoo agent id.
+        Agent name, used in every message, as the PettingZoo agent id and in file names: it
+        follows the package's name grammar (:func:`posc_env.files.check_name`: letters,
+        digits, ``_ - .``, not starting with a dot, at most 64 characters), so ``../x``,
+        ``/abs``, a NUL or a lone surrogate is refused here, before it can reach a path.
     A : (n, n) array_like
         State matrix, Metzler.
     B : (n, m) array_like
@@ -52,8 +56,7 @@ class Agent:
     D: Array
 
     def __init__(self, name: str, A: Any, B: Any, C: Any, D: Any) -> None:
-        if not isinstance(name, str) or not name:
-            raise ValidationError(f"agent name must be a non-empty string; found {name!r}")
+        check_name(name, "agent name")
         A_ = as_matrix(A, "A", name)
         check_metzler(A_, "A", name)
         n = A_.shape[0]

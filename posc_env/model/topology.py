@@ -76,10 +76,11 @@ class Graph:
         clean: set[tuple[int, int]] = set()
         if not _is_sequence(edges):
             raise ValidationError(f"{where}: a graph is a list of edges; found {edges!r}")
+        index = _name_index(names)
         for k, edge in enumerate(edges):
             if not _is_sequence(edge) or len(edge) != 2:
                 raise ValidationError(f"{where}[{k}]: an edge is a pair of agents; found {edge!r}")
-            i, j = (_node(v, n_agents, f"{where}[{k}]", names) for v in edge)
+            i, j = (_node(v, n_agents, f"{where}[{k}]", index) for v in edge)
             if i == j:
                 raise ValidationError(
                     f"{where}[{k}]: self-loop on agent {i}; edges join two agents"
@@ -180,11 +181,24 @@ def _is_sequence(v: Any) -> bool:
     return isinstance(v, (list, tuple)) or (isinstance(v, np.ndarray) and v.ndim >= 1)
 
 
-def _node(v: Any, n: int, where: str, names: Sequence[str] | None) -> int:
+def _name_index(names: Sequence[str] | None) -> dict[str, int] | None:
+    """Agent name -> index, built once per graph so that an edge given by names costs O(1)
+    (a ``list.index`` per endpoint made 20,000 agents by name take about a minute); the first
+    of equal names wins, as ``list.index`` did."""
+    if names is None:
+        return None
+    index: dict[str, int] = {}
+    for k, name in enumerate(names):
+        index.setdefault(name, k)
+    return index
+
+
+def _node(v: Any, n: int, where: str, index: dict[str, int] | None) -> int:
     if isinstance(v, str):
-        if names is None or v not in names:
+        k = None if index is None else index.get(v)
+        if k is None:
             raise ValidationError(f"{where}: unknown agent {v!r}")
-        return list(names).index(v)
+        return k
     if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
         raise InputTypeError(f"{where}: agents are indices or names; found {v!r}")
     if not 0 <= int(v) < n:
