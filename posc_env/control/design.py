@@ -20,6 +20,7 @@ from posc_env.control.generator import (
     check_generator_gain,
 )
 from posc_env.control.sampled import (
+    ERROR_MODEL,
     SampledCertificate,
     certify_at,
     sampled_certificate,
@@ -94,8 +95,12 @@ def design(
         sampled-data positivity certificate :class:`~posc_env.control.sampled.SampledCertificate`
         per feedback and type: ``info["sampled"]["output"]["agent_1"]``), ``max_dt`` (per type,
         the end of the first certified interval ``(0, max_dt]`` for the design's own feedback),
-        ``lyapunov`` (sampled only: per type the diagonal Lyapunov certificate) and
-        ``solve_time_s``.
+        and ``solve_time_s``. A sampled design adds ``error_model`` (what its certificate
+        covers, :data:`~posc_env.control.sampled.ERROR_MODEL`), ``slack`` (the smallest relative
+        slack of its one-step matrices, at least
+        :data:`~posc_env.control.sampled.SLACK`), ``robust_margin`` (per type,
+        :func:`~posc_env.control.sampled.robust_positivity_margin`) and ``sampled_design``
+        (per type, the extra record of :func:`~posc_env.control.sampled.sampled_gains`).
 
     Raises
     ------
@@ -149,18 +154,21 @@ def _sampled_design(
     t0: float,
 ) -> Design:
     per_type: list[AgentGains] = []
-    lyap: dict[str, Any] = {}
+    extras: dict[str, Any] = {}
     for group in report.types:
         agent = scenario.agents[group[0]]
         g, extra = sampled_gains(
             agent, scenario.pattern, h, gam, output=fb == "output", margin=max(margin, 1e-6)
         )
         per_type.append(g)
-        lyap[agent.name] = extra
+        extras[agent.name] = extra
     theorem = "sampled (discrete-time positive systems)"
     d = _build(scenario, fb, "designed", gam, report, per_type, bound, theorem, t0, dt=h)
     d.info["generator_bound"] = {"kind": which, "value": bound}
-    d.info["lyapunov"] = lyap
+    d.info["sampled_design"] = extras
+    d.info["error_model"] = ERROR_MODEL
+    d.info["slack"] = min(e["slack"] for e in extras.values())
+    d.info["robust_margin"] = {k: e["robust_margin"] for k, e in extras.items()}
     return d
 
 

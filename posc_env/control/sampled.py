@@ -112,6 +112,22 @@ OBSERVERS = ("zoh", "discrete")
 Q_MIN = 1e-6
 #: Observer / state-gain alternations of the sampled output-feedback design.
 ALTERNATIONS = 3
+#: Relative slack the sampled design leaves on every entry of its one-step matrix that a gain
+#: touches: ``Ad + (1 + SLACK) Bd K1 >= 0`` and ``Ad - (1 + SLACK) L C >= 0``.
+SLACK = 1e-3
+#: Significant bits the sampled design keeps in its gains (rounded toward zero, which keeps
+#: every sign condition): the canonical form that makes designs agree across machines.
+GAIN_BITS = 30
+#: A relative improvement below this does not count in the design's comparisons.
+IMPROVE_TOL = 1e-6
+#: What the certificate of a sampled design covers (``Design.info["error_model"]``).
+ERROR_MODEL = (
+    "exact checks (rational arithmetic) of the float64 one-step matrices the env steps with; "
+    "measurements read no higher than the truth (ReferencePolicy reads every observed entry at "
+    "the low end of its dtype's rounding interval: relative error <= 2^-24 for float32, none "
+    "for float64); the state-feedback design also keeps the next state nonnegative for any "
+    "measurement with relative error <= slack in each entry"
+)
 
 
 @dataclass(frozen=True)
@@ -215,8 +231,19 @@ def step_matrix(
         Rows: the next ``x`` (and ``xbar``); columns: ``x`` (``xbar``), ``w_i``.
     """
     Ad, Bd = zoh(agent.A, agent.B, h)
+    K1, K2 = np.asarray(K1, float), np.asarray(K2, float)
+    if K3 is not None and observer == "discrete":
+        # The blocks as they are analytically (xbar+ = (Ad - K3 C) xbar): exact zeros where the
+        # generic differences of _assemble would leave rounding residue of either sign.
+        n, n0 = agent.n, K2.shape[1]
+        BK1 = Bd @ K1
+        top = np.hstack([Ad + BK1, -BK1, Bd @ K2])
+        bottom = np.hstack(
+            [np.zeros((n, n)), Ad - np.asarray(K3, float) @ agent.C, np.zeros((n, n0))]
+        )
+        return np.vstack([top, bottom])
     obs = None if K3 is None else observer_step(agent, K3, h, observer)
-    return _assemble(agent.C, np.asarray(K1, float), np.asarray(K2, float), Ad, Bd, obs)
+    return _assemble(agent.C, K1, K2, Ad, Bd, obs)
 
 
 def _assemble(C: Array, K1: Array, K2: Array, Ad: Array, Bd: Array, obs: Any) -> Array:
@@ -368,7 +395,7 @@ def certify_at(
 ) -> SampledCertificate:
     """The certificate of gains designed for one period ``h`` (set: ``h`` itself or empty)."""
     T = step_matrix(agent, K1, K2, K3, h, observer)
-    ok = not _negative(T).any()
+    ok = bool(T.min(initial=0.0) >= 0)  # exact: a designed loop keeps no rounding residue
     return SampledCertificate(
         feedback="output" if K3 is not None else "state",
         observer=observer if K3 is not None else None,
@@ -451,8 +478,9 @@ def sampled_gains(
     *,
     output: bool = True,
     margin: float = 1e-6,
+    slack: float = SLACK,
 ) -> tuple[AgentGains, dict[str, Any]]:
-    """Discrete-time gains for period ``h`` (module docstring, steps 1-3), verified.
+    """Discrete-time gains for period ``h`` (module docstring, steps 1-3), verified exactly.
 
     Parameters
     ----------
@@ -465,54 +493,73 @@ def sampled_gains(
     output : bool
         Observer-based output feedback (``K3`` is the discrete observer gain ``L``).
     margin : float
-        Strictness of the LMI (``<= -margin I``).
+        Strictness of the synthesis LMI (``<= -margin Q``).
+    slack : float
+        Relative slack kept on every entry of the one-step matrix that a gain touches
+        (:data:`SLACK`): ``Ad + (1 + slack) Bd K1 >= 0`` and ``Ad - (1 + slack) L C >= 0``.
 
     Returns
     -------
     AgentGains
+        Gains in canonical form (:data:`GAIN_BITS` significant bits, rounded toward zero) with
+        the certificate of :func:`verify_sampled_gains`.
     dict
-        ``Q`` and ``gamma_lmi``: the diagonal Lyapunov certificate of the whole positive
-        loop (:func:`lyapunov_certificate`, coordinates of :func:`whole_loop`) and the ℓ2 level
-        it proves; ``gamma_synthesis``: the level step 3's LMI proved.
+        ``gamma_synthesis``: the level the synthesis LMI proved (state feedback); ``slack``: the
+        smallest relative slack of the one-step matrix (``margins["step_slack"]``);
+        ``robust_margin``: :func:`robust_positivity_margin`; ``error_model``: what the
+        certificate covers (:data:`ERROR_MODEL`).
 
     Raises
     ------
     DesignError
-        Infeasible programs or a failed verification, naming the agent.
+        Infeasible programs or a failed verification, naming the agent and the condition.
     """
     name = agent.name
     X, U = sampled_regulator(agent, pattern, h)
     s = sampled_plant(agent, pattern, h)
     Ad, Bd, J0, C = s["Ad"], s["Bd"], s["J0"], agent.C
     if not output:
-        K1, gam_syn = _state_lmi(Ad, Bd, J0, C, None, margin, name, h)
+        K1, gam_syn = _state_lmi(Ad, Bd, J0, C, None, margin, name, h, slack)
         L = None
     else:
-        K1, L = _output_design(agent, pattern, h, margin)
+        K1, L = _output_design(agent, pattern, h, margin, slack)
         gam_syn = None
+    K1 = -canonical(-K1)
+    if L is not None:
+        L = canonical(L)
     K2 = U - K1 @ X
-    qdiag, gam_cert = lyapunov_certificate(*whole_loop(agent, pattern, h, K1, L))
-    info: dict[str, Any] = {"Q": qdiag, "gamma_lmi": gam_cert, "gamma_synthesis": gam_syn}
-    if gamma is not None and gam_cert > gamma * (1 + 1e-6):
-        raise DesignError(
-            f"{name}: the sampled design at h = {h:g} cannot meet gamma = {float(gamma):g}: the "
-            f"whole sampled loop it finds has ℓ2 gain {gam_cert:.4g} (diagonal Lyapunov "
-            "certificate)"
-        )
-    cert = verify_sampled_gains(
-        agent, pattern, h, X, U, K1, K2, L, gamma=gamma, lyapunov=(qdiag, gam_cert)
-    )
+    cert = verify_sampled_gains(agent, pattern, h, X, U, K1, K2, L, gamma=gamma)
+    info: dict[str, Any] = {
+        "gamma_synthesis": gam_syn,
+        "slack": cert.margins["step_slack"],
+        "robust_margin": robust_positivity_margin(agent, h, K1, L),
+        "error_model": ERROR_MODEL,
+    }
     return AgentGains(name, X, U, K1, K2, L, cert), info
 
 
-def _output_design(agent: Agent, pattern: Pattern, h: float, margin: float) -> tuple[Array, Array]:
+def canonical(G: Array, bits: int = GAIN_BITS) -> Array:
+    """``G >= 0`` rounded toward zero to ``bits`` significant bits (entries below ``2^-bits``
+    of the largest set to 0): a form that the last bits of a solver or BLAS kernel do not
+    change, and that keeps ``Ad + Bd K1 >= 0`` / ``Ad - L C >= 0`` (entries only shrink)."""
+    G = np.asarray(G, float)
+    top = float(np.abs(G).max(initial=0.0))
+    if top == 0.0:
+        return np.zeros_like(G)
+    out = np.where(np.abs(G) < top * 2.0**-bits, 0.0, G)
+    mant, expo = np.frexp(out)
+    return np.ldexp(np.trunc(np.ldexp(mant, bits)), expo - bits) + 0.0
+
+
+def _output_design(
+    agent: Agent, pattern: Pattern, h: float, margin: float, slack: float
+) -> tuple[Array, Array]:
     """Steps 2-3 for output feedback: separation, then observer LPs and coupled LMIs (descent).
 
     With ``L`` fixed and the ratio ``D = Q2 Q1^{-1}`` of the whole loop's diagonal Lyapunov
     matrix fixed, ``M Q`` is linear in ``(Q1, Y = K1 Q1)``: ``[[Ad Q1 + Bd Y, -Bd Y D],
-    [0, (Ad - L C) Q1 D]]``. Each LMI step starts from a feasible point (the last certificate),
-    so the certified level never rises; each LP step is kept only when the exact gain at
-    ``z = 1`` falls.
+    [0, (Ad - L C) Q1 D]]``. A step is kept only when the exact gain at ``z = 1`` falls by more
+    than :data:`IMPROVE_TOL` (relative), so that rounding never decides between two designs.
     """
     s = sampled_plant(agent, pattern, h)
     Ad, Bd, J0, C = s["Ad"], s["Bd"], s["J0"], agent.C
@@ -524,22 +571,30 @@ def _output_design(agent: Agent, pattern: Pattern, h: float, margin: float) -> t
             return math.inf
         return unit_circle_gain(M, N, Ccl)
 
+    def better(new: float, old: float) -> bool:
+        return new < old * (1 - IMPROVE_TOL)
+
     # Start from separation: the state-feedback LMI and the observer LP for unit weights.
-    K1, _ = _state_lmi(Ad, Bd, J0, C, None, margin, agent.name, h)
-    L, _ = _observer_lp(Ad, C, J0, np.ones(n), agent.name)
+    K1, _ = _state_lmi(Ad, Bd, J0, C, None, margin, agent.name, h, slack)
+    L, _ = _observer_lp(Ad, C, J0, np.ones(n), agent.name, slack)
     best = exact(K1, L)
     for _ in range(ALTERNATIONS):
-        q, _g = lyapunov_certificate(*whole_loop(agent, pattern, h, K1, L))
+        sol = _diagonal_weights(*whole_loop(agent, pattern, h, K1, L))
+        if sol is None:
+            break
+        q = sol[0]
         try:
-            K1_new, _ = _state_lmi(Ad, Bd, J0, C, L, margin, agent.name, h, ratio=q[n:] / q[:n])
+            K1_new, _ = _state_lmi(
+                Ad, Bd, J0, C, L, margin, agent.name, h, slack, ratio=q[n:] / q[:n]
+            )
         except DesignError:
             break
-        if exact(K1_new, L) < best:
+        if better(exact(K1_new, L), best):
             K1, best = K1_new, exact(K1_new, L)
         sens = np.linalg.solve((np.eye(n) - Ad - Bd @ K1).T, C.T).T @ (-Bd @ K1)  # (l, n) >= 0
         c = np.abs(sens).sum(axis=0)
-        L_new, _ = _observer_lp(Ad, C, J0, c + 1e-3 * max(float(c.max()), 1.0), agent.name)
-        if exact(K1, L_new) < best:
+        L_new, _ = _observer_lp(Ad, C, J0, c + 1e-3 * max(float(c.max()), 1.0), agent.name, slack)
+        if better(exact(K1, L_new), best):
             L, best = L_new, exact(K1, L_new)
     return K1, L
 
@@ -553,16 +608,18 @@ def _state_lmi(
     margin: float,
     name: str,
     h: float,
+    slack: float,
     ratio: Array | None = None,
 ) -> tuple[Array, float]:
     """Step 3: ``K1 = Y Q1^{-1}`` and the level proved, from one LMI in diagonal ``Q1``.
 
     State feedback: ``M Q = Ad Q1 + Bd Y``. Output feedback with observer ``L``: the whole loop
     of :func:`whole_loop` with ``Q = diag(Q1, Q1 diag(ratio))`` (see :func:`_output_design`).
+    ``Ad Q1 + (1 + slack) Bd Y >= 0`` keeps the slack on ``Ad + Bd K1``.
     """
     import cvxpy as cp
 
-    from posc_env.control.synthesis import _solve
+    from posc_env.control.synthesis import solve
 
     n, m = Bd.shape
     q1 = cp.Variable(n)
@@ -584,66 +641,59 @@ def _state_lmi(
     decay = cp.bmat([[Qd, Z((k, rest))], [Z((rest, k)), Z((rest, rest))]])
     cons = [
         big + margin * decay << 0,  # scale-free strictness: spectral radius^2 <= 1 - margin
-        Ad @ Q1 + Bd @ Y >= 0,
+        Ad @ Q1 + (1 + slack) * (Bd @ Y) >= 0,
         Y <= 0,
         q1 >= Q_MIN,
         q1 <= 1 / Q_MIN,
         g <= 1e8,
     ]
     prob = cp.Problem(cp.Minimize(g), cons)
-    _solve(prob)
+    status = solve(prob)
     if prob.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or Y.value is None:
         raise DesignError(
             f"{name}: the sampled design at h = {h:g} is infeasible: no diagonal Lyapunov "
-            "matrix and K1 <= 0 with Ad + Bd K1 >= 0 make the sampled loop Schur "
-            f"(solver status {prob.status})"
+            f"matrix and K1 <= 0 with Ad + (1 + {slack:g}) Bd K1 >= 0 make the sampled loop "
+            f"Schur ({status})"
         )
     qs = np.asarray(q1.value, float)
     K1 = np.minimum(np.asarray(Y.value, float) / qs[None, :], 0.0)
     K1[np.abs(K1) < 1e-9 * max(1.0, float(np.abs(K1).max()))] = 0.0
-    K1 = _onto_nonnegative(Ad, Bd, K1) + 0.0  # + 0.0 turns -0.0 into 0.0
+    K1 = _onto_nonnegative(Ad, (1 + slack) * Bd, K1) + 0.0  # + 0.0 turns -0.0 into 0.0
     return K1, math.sqrt(max(float(g.value), 0.0))
 
 
-def _brl(Q: Any, MQ: Any, N: Array, C: Array, g: Any, bmat: Any) -> Any:
+def _brl(Q: Any, MQ: Any, N: Any, C: Any, g: Any, bmat: Any, zeros: Any = np.zeros) -> Any:
     """The discrete bounded-real lemma in ``Q = P^{-1}``, symmetrised (``<= 0`` proves
     ``||G||_inf^2 <= g`` and, with ``Q > 0``, Schur stability).
 
-    ``[[-Q, M Q, N, 0], [Q M^T, -Q, 0, Q C^T], [N^T, 0, -g I, 0], [0, C Q, 0, -I]]``.
+    ``[[-Q, M Q, N, 0], [Q M^T, -Q, 0, Q C^T], [N^T, 0, -g I, 0], [0, C Q, 0, -I]]``. ``zeros``
+    builds the zero blocks (:func:`posc_env.control.exact.zeros` for an exact matrix).
     """
     k, q, l = N.shape[0], N.shape[1], C.shape[0]
-    Z = np.zeros
+    eye_q, eye_l = zeros((q, q)), zeros((l, l))
+    for i in range(q):
+        eye_q[i, i] = 1
+    for i in range(l):
+        eye_l[i, i] = 1
     big = bmat(
         [
-            [-Q, MQ, N, Z((k, l))],
-            [MQ.T, -Q, Z((k, q)), Q @ C.T],
-            [N.T, Z((q, k)), -g * np.eye(q), Z((q, l))],
-            [Z((l, k)), C @ Q, Z((l, q)), -np.eye(l)],
+            [-Q, MQ, N, zeros((k, l))],
+            [MQ.T, -Q, zeros((k, q)), Q @ C.T],
+            [N.T, zeros((q, k)), -g * eye_q, zeros((q, l))],
+            [zeros((l, k)), C @ Q, zeros((l, q)), -eye_l],
         ]
     )
-    return 0.5 * (big + big.T)
+    return (big + big.T) / 2
 
 
-def lyapunov_certificate(M: Any, N: Any, C: Any, margin: float = 1e-9) -> tuple[Array, float]:
-    """A diagonal Lyapunov certificate of a positive discrete-time system and its ℓ2 level.
-
-    Minimises ``g`` subject to :func:`_brl` with a diagonal ``Q > 0``; for a positive system a
-    diagonal ``Q`` is no restriction (Tanaka & Langbort 2011; Rantzer 2015), so
-    ``sqrt(g)`` is the ℓ2 gain up to the solver's accuracy.
-
-    Returns
-    -------
-    q : (k,) ndarray
-        Diagonal of ``Q``.
-    gamma : float
-        ``sqrt(g)``, scaled up until the LMI holds in floating point (checked with
-        ``numpy.linalg.eigvalsh``).
-    """
+def _diagonal_weights(
+    M: Array, N: Array, C: Array, margin: float = 1e-9
+) -> tuple[Array, float] | None:
+    """The solver's diagonal ``Q`` and level ``g`` of the bounded-real LMI (unproven)."""
     import cvxpy as cp
 
-    from posc_env.control.synthesis import _solve
+    from posc_env.control.synthesis import solve
 
-    M, N, C = (np.asarray(v, float) for v in (M, N, C))
     k = M.shape[0]
     q = cp.Variable(k)
     g = cp.Variable()
@@ -652,19 +702,62 @@ def lyapunov_certificate(M: Any, N: Any, C: Any, margin: float = 1e-9) -> tuple[
     prob = cp.Problem(
         cp.Minimize(g), [big << -margin * np.eye(big.shape[0]), q >= Q_MIN, q <= 1 / Q_MIN]
     )
-    _solve(prob)
+    solve(prob)
     if prob.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or q.value is None:
-        raise DesignError(f"no diagonal Lyapunov certificate (solver status {prob.status})")
-    qv = np.asarray(q.value, float)
-    g2 = max(float(g.value), 0.0)
-    for _ in range(60):  # the solver's accuracy: raise g until the LMI holds in numpy
-        lam = float(
-            np.linalg.eigvalsh(_brl(np.diag(qv), M @ np.diag(qv), N, C, g2, np.block)).max()
-        )
-        if lam < 0:
+        return None
+    return np.asarray(q.value, float), float(g.value)
+
+
+def brl_holds(M: Any, N: Any, C: Any, q: Any, g: float) -> bool:
+    """Whether the bounded-real LMI (:func:`_brl`) with ``Q = diag(q)`` and level ``g`` is
+    negative definite, decided exactly (:func:`posc_env.control.exact.is_negative_definite`
+    on the float data taken as rationals: the same verdict on every machine)."""
+    from posc_env.control.exact import is_negative_definite, rational, zeros
+
+    Mr, Nr, Cr = rational(M), rational(N), rational(C)
+    Q = zeros((len(q), len(q)))
+    for i, v in enumerate(rational(np.asarray(q, float))):
+        Q[i, i] = v
+    big = _brl(Q, Mr @ Q, Nr, Cr, rational(float(g)).item(), np.block, zeros)
+    return is_negative_definite(big)
+
+
+def lyapunov_certificate(M: Any, N: Any, C: Any, margin: float = 1e-9) -> tuple[Array, float]:
+    """A diagonal Lyapunov certificate of a positive discrete-time system and its ℓ2 level.
+
+    Minimises ``g`` subject to :func:`_brl` with a diagonal ``Q > 0``; for a positive system a
+    diagonal ``Q`` is no restriction (Tanaka & Langbort 2011; Rantzer 2015). The solver's ``Q``
+    and ``g`` are then *proven* by :func:`brl_holds` (exact arithmetic), raising ``g`` in steps
+    of a relative 1e-9 ... 1e-2 until the proof succeeds. The certificates of the package's
+    sampled designs do not use this function (they use the exact gain at ``z = 1``,
+    :func:`verify_sampled_gains`); it is kept for loops where an LMI certificate is wanted.
+
+    Returns
+    -------
+    q : (k,) ndarray
+        Diagonal of ``Q``.
+    gamma : float
+        ``sqrt(g)`` for the smallest proven ``g``.
+
+    Raises
+    ------
+    DesignError
+        No solution, or the solver's ``Q`` is not a certificate at any of those levels (for
+        instance a ``Q`` whose Lyapunov block is not negative definite, which no ``g`` mends).
+    """
+    M, N, C = (np.asarray(v, float) for v in (M, N, C))
+    sol = _diagonal_weights(M, N, C, margin)
+    if sol is None:
+        raise DesignError("no diagonal Lyapunov certificate: the solver found no solution")
+    qv, g0 = sol[0], max(sol[1], 0.0)
+    for step in (0.0, 1e-9, 1e-6, 1e-4, 1e-2):
+        g2 = g0 * (1 + step) + step
+        if brl_holds(M, N, C, qv, g2):
             return qv, math.sqrt(g2)
-        g2 = g2 * (1 + 1e-6) + 1e-12 if lam < 1e-6 * max(1.0, g2) else g2 * 1.01 + 1e-9
-    raise DesignError("the diagonal Lyapunov certificate does not hold in floating point")
+    raise DesignError(
+        "the solver's diagonal Lyapunov matrix is not a certificate: the bounded-real LMI is "
+        "not negative definite in exact arithmetic at g up to 1.01 times the solver's"
+    )
 
 
 def _onto_nonnegative(base: Array, G: Array, K: Array) -> Array:
@@ -680,38 +773,110 @@ def _onto_nonnegative(base: Array, G: Array, K: Array) -> Array:
         if neg.any():
             f = min(1.0, float((base[neg, j] / -GK[neg, j]).min()))
             K[:, j] *= f
+            while (base[:, j] + G @ K[:, j] < 0).any():  # the product's own rounding
+                K[:, j] *= 1 - 2.0**-40
     return K
 
 
-def _observer_lp(Ad: Array, C: Array, J0: Array, c: Array, name: str) -> tuple[Array, Array]:
-    """Discrete observer gain ``L`` by a linear program (module docstring, step 2).
+def _observer_lp(
+    Ad: Array, C: Array, J0: Array, c: Array, name: str, slack: float = SLACK
+) -> tuple[Array, Array]:
+    """Discrete observer gain ``L >= 0`` by a linear program (module docstring, step 2).
 
-    Variables ``p >= 0`` and ``Z = diag(p) L``: ``diag(p) Ad - Z C >= 0`` (``Ad - L C >= 0``),
-    ``p^T (Ad - L C) + c^T <= p^T`` (a linear Lyapunov function: Schur, since ``c > 0``) and
-    minimal ``p^T J0 1``, which at the optimum is ``c^T (I - Ad + L C)^{-1} J0 1``: the weighted
-    gain of the observer error ``xbar`` at ``z = 1``.
+    Variables ``p >= 0`` and ``Z = diag(p) L >= 0``: ``diag(p) Ad - (1 + slack) Z C >= 0``
+    (``Ad - L C >= 0`` with the slack), ``p^T (Ad - L C) + c^T <= p^T`` (a linear Lyapunov
+    function: Schur, since ``c > 0``) and minimal ``p^T J0 1``, which at the optimum is
+    ``c^T (I - Ad + L C)^{-1} J0 1``: the weighted gain of the observer error ``xbar`` at
+    ``z = 1``. ``L >= 0`` makes a measurement read low push ``xbar`` up, never below zero.
     """
     import cvxpy as cp
 
-    from posc_env.control.synthesis import _solve
+    from posc_env.control.synthesis import solve
 
     n, l = Ad.shape[0], C.shape[0]
     p = cp.Variable(n)
     Zv = cp.Variable((n, l))
     PA = cp.diag(p) @ Ad - Zv @ C
     obj = cp.sum(J0.T @ p) + 1e-9 * cp.sum(p)
-    prob = cp.Problem(cp.Minimize(obj), [PA >= 0, cp.sum(PA, axis=0) + c <= p, p >= 0])
-    _solve(prob)
+    cons = [
+        cp.diag(p) @ Ad - (1 + slack) * (Zv @ C) >= 0,
+        cp.sum(PA, axis=0) + c <= p,
+        p >= 0,
+        Zv >= 0,
+    ]
+    prob = cp.Problem(cp.Minimize(obj), cons)
+    status = solve(prob)
     if prob.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or p.value is None:
         raise DesignError(
-            f"{name}: no observer gain L makes Ad - L C nonnegative and Schur with a linear "
-            f"Lyapunov function (solver status {prob.status})"
+            f"{name}: no observer gain L >= 0 makes Ad - (1 + {slack:g}) L C nonnegative and "
+            f"Ad - L C Schur with a linear Lyapunov function ({status})"
         )
     pv = np.maximum(np.asarray(p.value, float), float(c.min()))
-    L = np.asarray(Zv.value, float) / pv[:, None]
+    L = np.maximum(np.asarray(Zv.value, float) / pv[:, None], 0.0)
     # Entries of Ad - L C just below zero by solver accuracy: pull L back onto the constraint.
-    L = -_onto_nonnegative(Ad.T, C.T, -L.T).T + 0.0
+    L = -_onto_nonnegative(Ad.T, (1 + slack) * C.T, -L.T).T + 0.0
     return L, pv
+
+
+def step_slack(agent: Agent, h: float, K1: Any, K3: Any = None) -> float:
+    """The smallest relative slack of the one-step matrix on the entries a gain touches.
+
+    ``min (Ad + Bd K1)_rc / |Bd K1|_rc`` over entries with ``Bd K1 != 0`` and, for output
+    feedback, ``min (Ad - K3 C)_rc / (K3 C)_rc`` over entries with ``K3 C > 0``; ``inf`` when
+    no gain touches the matrix. A state-feedback loop stays positive for measurements of ``x``
+    with relative error up to this value in each entry.
+    """
+    Ad, Bd = zoh(agent.A, agent.B, h)
+    pairs = [(Ad + Bd @ np.asarray(K1, float), np.abs(Bd @ np.asarray(K1, float)))]
+    if K3 is not None:
+        LC = np.asarray(K3, float) @ agent.C
+        pairs.append((Ad - LC, np.abs(LC)))
+    out = math.inf
+    for T, G in pairs:
+        touched = G > 0
+        if touched.any():
+            out = min(out, float((T[touched] / G[touched]).min()))
+    return out
+
+
+def robust_positivity_margin(
+    agent: Agent, h: float, K1: Any, K3: Any = None, *, tol: float = 1e-4
+) -> float:
+    """The largest ``delta`` such that every plant with ``|A' - A| <= delta |A|``,
+    ``|B' - B| <= delta |B|``, ``|C' - C| <= delta |C|``, ``|D' - D| <= delta |D|`` (entrywise)
+    keeps the held loop positive with these gains (to ``tol``, by bisection on ``[0, 1]``).
+
+    State feedback: the one-step matrix ``[Ad' + Bd' K1, Bd' K2]`` of the perturbed plant. For
+    Metzler ``A <= A'`` implies ``e^{A h} <= e^{A' h}``, and ``Bd`` grows with ``A`` and ``B``, so
+    ``Ad(A - delta |A|) + Bd(A + delta |A|, (1 + delta) B) K1 >= 0`` (``K1 <= 0``) is the worst
+    case of every entry at once; ``Bd' K2 >= 0`` and ``D`` (which enters only through
+    ``J >= 0``) never matter.
+
+    Output feedback: 0. The observer runs the nominal model, so any mismatch puts terms of
+    first order in ``delta`` and of either sign into the ``xbar <- x`` and ``xbar <- w`` blocks
+    (``Ad' - Ad + (Bd' - Bd) K1 + L (C - C')`` and ``(Bd' - Bd) K2``): the positivity argument in
+    the coordinates ``(x, xbar)`` needs the model exactly (measurement error is covered
+    separately, :data:`ERROR_MODEL`).
+    """
+    if K3 is not None:
+        return 0.0
+    K1 = np.asarray(K1, float)
+    A, B = agent.A, agent.B
+
+    def holds(d: float) -> bool:
+        Ad_lo = zoh(A - d * np.abs(A), B, h)[0]
+        Bd_hi = zoh(A + d * np.abs(A), (1 + d) * B, h)[1]
+        return bool((Ad_lo + Bd_hi @ K1).min(initial=0.0) >= 0)
+
+    if not holds(0.0):
+        return 0.0
+    if holds(1.0):
+        return 1.0
+    lo, hi = 0.0, 1.0
+    while hi - lo > tol * max(lo, tol):
+        mid = 0.5 * (lo + hi) if lo > 0 else hi / 16
+        lo, hi = (mid, hi) if holds(mid) else (lo, mid)
+    return lo
 
 
 def verify_sampled_gains(
@@ -725,29 +890,33 @@ def verify_sampled_gains(
     K3: Any = None,
     *,
     gamma: float | None = None,
-    lyapunov: tuple[Array, float] | None = None,
     regulator_tol: float = 1e-7,
 ) -> Certificate:
-    """Check sampled gains in plain numpy; return the certificate or raise :class:`DesignError`.
+    """Check sampled gains; return the certificate or raise :class:`DesignError`.
 
-    Checked: the sampled regulator equations, ``X, U, -K1, K2 >= 0``, ``K2 = U - K1 X``; the
-    one-step matrix (:func:`step_matrix`, observer ``"discrete"``) entrywise nonnegative; the
-    loop Schur; its exact ℓ2 gain ``||G(1)||_2`` (:func:`unit_circle_gain`) at most ``gamma``.
-    The LMI certificate (when given) is re-checked and reported, never relied on.
+    Every verdict is exact for the float64 matrices of the sampled loop
+    (:mod:`posc_env.control.exact`): the sampled regulator equations (to ``regulator_tol``),
+    ``X, U, -K1, K2 >= 0``, ``K2 = U - K1 X``; the one-step matrix (:func:`step_matrix`,
+    observer ``"discrete"``) entrywise nonnegative, with no tolerance; the whole loop Schur,
+    by a linear Lyapunov vector ``v > 0, M v < v`` proven in rational arithmetic; its ℓ2 gain
+    ``||G(1)||_2`` (exact for positive systems) bounded from above by
+    :func:`~posc_env.control.exact.steady_gain_upper` and that bound at most ``gamma``.
 
     Returns
     -------
     Certificate
         ``margins``: ``regulator``, ``*_nonneg``, ``step_nonneg`` (smallest entry of the
-        one-step matrix), ``schur`` (``1 -`` spectral radius), ``l2`` when gamma is given,
-        ``lmi`` when ``lyapunov`` is given; ``l2_gain`` is ``||G(1)||_2``.
+        one-step matrix), ``step_slack`` (:func:`step_slack`), ``schur`` (``1 -`` spectral
+        radius, for information), ``l2`` (``gamma`` minus the proven bound) when gamma is
+        given; ``l2_gain`` is the proven upper bound of ``||G(1)||_2``.
     """
+    from posc_env.control.exact import linear_lyapunov, steady_gain_upper
+
     name = agent.name
     X, U, K1, K2 = (np.asarray(v, float) for v in (X, U, K1, K2))
     s = sampled_plant(agent, pattern, h)
     Ad, Bd = s["Ad"], s["Bd"]
     margins: dict[str, float] = {}
-    notes: list[str] = []
     resid = max(
         float(np.abs(Ad @ X + Bd @ U - X @ s["Phi0"]).max(initial=0.0)),
         float(np.abs(agent.C @ X - pattern.C0).max(initial=0.0)),
@@ -759,44 +928,41 @@ def verify_sampled_gains(
             f"K2 = U - K1 X fail by {resid:.3g} > {regulator_tol:.3g}"
         )
     margins["regulator"] = regulator_tol - resid
-    for label, mat in (("X", X), ("U", U), ("minus_K1", -K1), ("K2", K2)):
+    output = K3 is not None
+    mats = [("X", X), ("U", U), ("minus_K1", -K1), ("K2", K2)]
+    if output:
+        mats.append(("K3", np.asarray(K3, float)))
+    for label, mat in mats:
         low = float(mat.min(initial=0.0))
         margins[f"{label}_nonneg"] = low
-        if low < -1e-9:
+        if low < 0:
             raise DesignError(
                 f"{name}: {label} must be nonnegative; its smallest entry is {low:.4g}"
             )
-    output = K3 is not None
     T = step_matrix(agent, K1, K2, K3, h, "discrete")
     low, where = most_negative_entry(T, agent.n, pattern.n0, output)
     margins["step_nonneg"] = low
-    if _negative(T).any():
+    if low < 0:
         raise DesignError(
             f"{name}: the sampled loop at h = {h:g} is not positive: its one-step matrix has "
             f"{where} = {low:.4g} < 0"
         )
+    margins["step_slack"] = step_slack(agent, h, K1, K3)
     M, N, Ccl = whole_loop(agent, pattern, h, K1, K3)
-    rho = float(np.abs(np.linalg.eigvals(M)).max())
+    rho = float(np.abs(np.linalg.eigvals(M)).max(initial=0.0))
     margins["schur"] = 1.0 - rho
-    if rho >= 1.0:
+    if linear_lyapunov(M, discrete=True) is None:
         raise DesignError(
-            f"{name}: the sampled loop at h = {h:g} is not Schur: spectral radius {rho:.6g}"
+            f"{name}: the sampled loop at h = {h:g} is not proven Schur: no vector v > 0 with "
+            f"M v < v holds in exact arithmetic (spectral radius about {rho:.6g})"
         )
-    gain = unit_circle_gain(M, N, Ccl) if agent.D.size else None
+    gain = steady_gain_upper(M, N, Ccl) if agent.D.size else None
     if gain is not None and gamma is not None:
         margins["l2"] = float(gamma) - gain
-        if gain > gamma * (1 + 1e-9):
+        if gain > gamma:
             raise DesignError(
                 f"{name}: the whole sampled loop at h = {h:g} has ℓ2 gain {gain:.4g} from d to "
                 f"e > gamma = {float(gamma):g}"
-            )
-    if lyapunov is not None:
-        lam = _brl_residual(agent, pattern, h, K1, K3, *lyapunov)
-        margins["lmi"] = -lam
-        if lam >= 0:
-            notes.append(
-                f"the LMI certificate does not hold in floating point (largest eigenvalue "
-                f"{lam:.3g}); the gains were verified directly"
             )
     return Certificate(
         Q=None,
@@ -804,14 +970,5 @@ def verify_sampled_gains(
         margins=margins,
         l2_gain=gain,
         gamma=None if gamma is None else float(gamma),
-        notes=tuple(notes),
+        notes=(),
     )
-
-
-def _brl_residual(
-    agent: Agent, pattern: Pattern, h: float, K1: Array, K3: Any, qdiag: Array, gam: float
-) -> float:
-    """Largest eigenvalue of :func:`_brl` for the whole loop at diagonal ``Q`` and level ``gam``."""
-    M, N, Ccl = whole_loop(agent, pattern, h, K1, K3)
-    Q = np.diag(qdiag)
-    return float(np.linalg.eigvalsh(_brl(Q, M @ Q, N, Ccl, gam**2, np.block)).max())

@@ -143,12 +143,12 @@ def diagonal_lmi(
         base.append(q[j] == float(v))
     what = _describe(label, var, perf)
     stage1 = cp.Problem(cp.Maximize(t), [*base, t <= 1e6])
-    _solve(stage1)
+    outcome = solve(stage1)
     if stage1.status not in _OK or t.value is None:
         hint = f"; gamma = {float(gamma):g} may be too small" if perf else ""
         raise DesignError(
             f"{where}: {label} is infeasible: no diagonal {var} with {q_min:g} <= {var}_jj <= "
-            f"{q_max:g} satisfies {what} (solver status {stage1.status}){hint}"
+            f"{q_max:g} satisfies {what} ({outcome}){hint}"
         )
     t_best = float(t.value)
     if t_best < margin:
@@ -159,10 +159,10 @@ def diagonal_lmi(
         )
     s = cp.Variable()
     stage2 = cp.Problem(cp.Maximize(s), [*base, t >= max(keep * t_best, margin), s <= q])
-    _solve(stage2)
+    solve(stage2)
     if stage2.status not in _OK or q.value is None:  # pragma: no cover - stage 1 was feasible
         stage1 = cp.Problem(cp.Maximize(t), [*base, t <= 1e6])
-        _solve(stage1)
+        solve(stage1)
     return np.clip(np.asarray(q.value, dtype=float), q_min, q_max), float(t.value)
 
 
@@ -372,13 +372,25 @@ def _describe(label: str, var: str, perf: bool) -> str:
     return "A Q + Q A^T - 2 B B^T < 0 with off-diag(A Q - B B^T) >= 0"
 
 
-def _solve(prob: cp.Problem) -> None:
+def solve(prob: cp.Problem) -> str:
+    """Solve ``prob`` with Clarabel; return a description of the outcome for messages.
+
+    A :class:`cvxpy.error.SolverError` is not raised: the problem keeps no solution (its
+    ``status`` stays None) and the description carries the solver's own message, so that the
+    :class:`~posc_env.errors.DesignError` the caller raises names the cause.
+
+    Returns
+    -------
+    str
+        ``"solver status optimal"``, or ``"solver error: <message>"``.
+    """
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         try:
             prob.solve(solver=cp.CLARABEL)
-        except cp.error.SolverError:
-            pass
+        except cp.error.SolverError as exc:
+            return f"solver error: {str(exc).strip() or type(exc).__name__}"
+    return f"solver status {prob.status}"
 
 
 def certificate_from_gains(
