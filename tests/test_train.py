@@ -89,8 +89,9 @@ def test_args_parsing_and_errors(tmp_path):
     assert set(docs) == set(ppo.Args.__dataclass_fields__), "every Args field is documented"
     with pytest.raises(SystemExit):
         common.parse_args(ppo.Args, ["--normalize", "maybe"])
-    with pytest.raises(ValidationError, match="mode must be one of"):
+    with pytest.raises(SystemExit) as exc:  # refused by the option's type, before anything
         ppo.main(["--mode", "both", "--save-dir", str(tmp_path / "x"), "--progress-bar", "false"])
+    assert exc.value.code == 2 and not (tmp_path / "x").exists()
     with pytest.raises(ValidationError, match="not found"):
         load_checkpoint(tmp_path / "nothing")
 

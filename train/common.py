@@ -6,25 +6,47 @@ my.yaml``).
 A run saves to ``runs/<run name>/`` unless ``--save-dir`` names a folder; the benchmark
 (``python -m baselines.compare``) loads ``checkpoints/<algo>_s<seed>``, which only
 ``--save-dir checkpoints/<algo>_s<seed>`` replaces.
+
+**Options.** Each script names an argparse ``type`` per option (:data:`CHECKS` for the options
+train.ppo and train.sac share, :mod:`posc_env.cli`'s types), so an invalid value is one line and
+exit status 2 before anything is built; :func:`check_output` then refuses, still before the run,
+an experiment name that makes an invalid run name (:func:`posc_env.files.check_name`), an output
+folder that cannot be written, and a ``--save-dir`` that exists but is no checkpoint folder.
+
+**The run folder.** A run writes into a sibling of its folder, ``<folder>.tmp-<pid>``
+(:class:`RunFolder`), and swaps it in only when every file is written: a kill (SIGINT, SIGTERM,
+SIGKILL) or a failed write at any moment leaves the previous checkpoint in ``<folder>``, its
+progress.csv included, as it was. SIGINT and SIGTERM remove the half-made sibling; one left by
+SIGKILL is removed by the next run into the same folder.
 """
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import dataclasses
 import json
 import math
+import os
 import random
+import re
+import shutil
+import signal
 import subprocess
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 import posc_env
+from posc_env import cli
 from posc_env.cli import field_docs, parse_args  # noqa: F401 (the scripts' command line)
 from posc_env.envs import configs
 from posc_env.errors import ValidationError
+from posc_env.files import atomic_write_text, check_name, inside
+from posc_env.sim.config import ACTION_BOUND
 
 #: The benchmark env the scripts train on by default (``posc_env.envs.configs`` ``"bench-v0"``).
 BENCH_ENV: dict[str, Any] = configs.get("bench-v0")
@@ -36,6 +58,49 @@ BENCH_ENV: dict[str, Any] = configs.get("bench-v0")
 ACTION_SCALE = 20.0
 
 REPO = Path(__file__).resolve().parent.parent
+
+#: Widest hidden layer a script builds (the tuning studies search up to 256).
+NET_WIDTH_MAX = 1024
+#: Most env copies a script steps side by side.
+ENVS_MAX = 1024
+#: Most torch threads a script asks for.
+THREADS_MAX = 1024
+#: ``--mode`` choices of train.ppo and train.sac.
+MODES = ("shared", "independent")
+#: ``--disturbance`` choices of the train scripts.
+DISTURBANCE_CHOICES = ("none", "abs_sin", "mixed")
+
+#: An action scale: a positive input magnitude within the env's action box (its default
+#: half-width :data:`posc_env.sim.config.ACTION_BOUND`, which clips anything larger).
+action_scale = cli.real(0, ACTION_BOUND, lo_open=True)
+
+#: The argparse type of each option train.ppo and train.sac share (train.mappo and train.rllib
+#: take the ones they have); the scripts add their own. ``--dt``, ``--max-cycles``,
+#: ``--observation``, ``--reference``, ``--positivity`` and ``--scenario`` are the env's, checked
+#: by building one (:func:`resolved_env`) before anything is written.
+CHECKS: dict[str, Callable[[str], Any]] = {
+    "exp_name": cli.name(),
+    "seed": cli.seed,
+    "disturbance": cli.choice(*DISTURBANCE_CHOICES),
+    "mode": cli.choice(*MODES),
+    "total_timesteps": cli.positive_int,
+    "n_envs": cli.integer(1, ENVS_MAX),
+    "vector_env": cli.choice("auto", "true", "false"),
+    "action_scale": action_scale,
+    "reward_scale": cli.positive_float,
+    "learning_rate": cli.positive_float,
+    "batch_size": cli.positive_int,
+    "gamma": cli.unit_interval,
+    "net_width": cli.integer(1, NET_WIDTH_MAX),
+    "threads": cli.integer(1, THREADS_MAX),
+    "blas_threads": cli.blas_threads,
+}
+
+
+def checks(cls: type, **extra: Callable[[str], Any]) -> dict[str, Callable[[str], Any]]:
+    """:data:`CHECKS` for the fields of ``cls``, updated with ``extra``."""
+    names = {f.name for f in dataclasses.fields(cls)}
+    return {k: v for k, v in {**CHECKS, **extra}.items() if k in names}
 
 
 # --- env, seeding, provenance ---------------------------------------------------------------------
@@ -151,9 +216,18 @@ def git_commit() -> dict[str, Any]:
 
 
 def run_name(args: Any, algo: str) -> str:
-    """CleanRL's run name: scenario, algorithm, experiment, seed, time."""
-    scenario = Path(str(args.scenario)).stem
-    return f"{scenario}__{algo}__{args.exp_name}__{args.seed}__{int(time.time())}"
+    """CleanRL's run name: scenario, algorithm, experiment, seed, time.
+
+    The scenario part is a safe form of the file's stem (characters outside ``[A-Za-z0-9_.-]``
+    become ``_``, at most 20 characters); the whole is checked by
+    :func:`posc_env.files.check_name`, so it is one path component under ``--runs-dir``.
+    """
+    stem = re.sub(r"[^A-Za-z0-9_.\-]", "_", Path(str(args.scenario)).stem).lstrip(".")[:20]
+    name = f"{stem or 'scenario'}__{algo}__{args.exp_name}__{args.seed}__{int(time.time())}"
+    try:
+        return check_name(name, "run name")
+    except ValidationError as exc:
+        raise ValidationError(f"{exc} (shorten --exp-name)") from None
 
 
 def make_logger(args: Any, save_dir: Path, tb_dir: Path) -> Any:
@@ -189,7 +263,6 @@ def save_run(
     from posc_env.rl.sb3 import ObsNormalizer, layout_record, save_checkpoint_part
 
     norm = ObsNormalizer.from_vecnormalize(venv) if isinstance(venv, VecNormalize) else None
-    drop_stale_normalizer(save_dir, norm)
     files = save_checkpoint_part(save_dir, model, norm)
     config = {
         "algo": algo,
@@ -199,17 +272,13 @@ def save_run(
         "files": files,
         "layout": layout_record(posc_env.parallel_env(**configs.resolve(env_kwargs(args)))),
     }
-    (save_dir / "config.json").write_text(json.dumps(config, indent=2) + "\n")
+    write_config(save_dir, config)
     return config
 
 
-def drop_stale_normalizer(folder: Path, norm: Any) -> None:
-    """Without a normalizer, remove a ``normalizer.json`` an earlier run left in ``folder``
-    (``load_checkpoint`` refuses a normalizer that config.json does not expect)."""
-    from posc_env.rl.sb3 import NORMALIZER_FILE
-
-    if norm is None:
-        (folder / NORMALIZER_FILE).unlink(missing_ok=True)
+def write_config(folder: Path, config: dict[str, Any]) -> None:
+    """``folder/config.json``, written atomically."""
+    atomic_write_text(inside(folder, "config.json"), json.dumps(config, indent=2) + "\n")
 
 
 def provenance(args: Any, algo: str, argv: Any, total: int, wall: float) -> dict[str, Any]:
@@ -240,8 +309,167 @@ def provenance(args: Any, algo: str, argv: Any, total: int, wall: float) -> dict
 
 
 def save_dir_of(args: Any, run: str) -> Path:
-    """``--save-dir`` if given, else ``<runs_dir>/<run name>`` (never the shipped checkpoints)."""
-    return Path(args.save_dir) if args.save_dir else Path(args.runs_dir) / run
+    """``--save-dir`` if given, else ``<runs_dir>/<run name>`` (never the shipped checkpoints;
+    ``run`` must be one path component, :func:`run_name`)."""
+    if args.save_dir:
+        return Path(args.save_dir)
+    inside(args.runs_dir, run)  # refuses a run name that leaves runs_dir
+    return Path(args.runs_dir) / run
+
+
+def check_output(args: Any, run: str) -> Path:
+    """The run's checkpoint folder (:func:`save_dir_of`), refused before the run when it
+    cannot be written, or when it exists and is no checkpoint folder (a retrain replaces the
+    whole folder); ``--runs-dir`` too where TensorBoard logs go there.
+
+    A folder may be replaced when it is empty or holds a ``config.json`` that a run wrote (a
+    JSON object with ``"algo"``), and when it is neither the working directory, the repository
+    nor a folder above either.
+    """
+    save_dir = save_dir_of(args, run)
+    option = "--save-dir" if args.save_dir else "--runs-dir"
+    cli.check_writable(save_dir, option)
+    if getattr(args, "tensorboard", False):
+        cli.check_writable(args.runs_dir, "--runs-dir")
+    if save_dir.is_dir() and any(save_dir.iterdir()):
+        real = save_dir.resolve()
+        for keep in (Path.cwd().resolve(), REPO):
+            if real == keep or real in keep.parents:
+                raise ValidationError(f"{option} {save_dir} holds {keep}; name a checkpoint folder")
+        try:
+            record = json.loads((save_dir / "config.json").read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            record = None
+        if not isinstance(record, dict) or "algo" not in record:
+            raise ValidationError(
+                f"{option} {save_dir} exists and is not a checkpoint folder (no config.json "
+                "written by a run); a run replaces its whole folder, so name a new folder or a "
+                "checkpoint folder"
+            )
+    return save_dir
+
+
+# --- the run folder, swapped in when complete -----------------------------------------------------
+
+#: Between a run folder's name and the process id: ``<folder>.tmp-<pid>`` (the run being
+#: written) and ``<folder>.old-<pid>`` (the previous run, during the swap's fallback).
+STAGING, ASIDE = ".tmp-", ".old-"
+
+
+class RunFolder:
+    """Write a run into ``<final>.tmp-<pid>`` and swap it in for ``final`` when complete.
+
+    ::
+
+        with RunFolder(save_dir) as run:
+            ...  # write everything into run.staging
+            run.commit()
+
+    :meth:`commit` exchanges the two folders in one step where the system can
+    (``renameat2(RENAME_EXCHANGE)``, Linux), else renames ``final`` aside, renames the new one
+    in and removes the old one; SIGINT and SIGTERM wait until it is done. Leaving the block
+    without :meth:`commit` (an error, SIGINT, SIGTERM) removes the staging folder, so ``final``
+    stays as it was. Entering removes what a killed earlier run left beside ``final`` (a
+    staging folder of a process that no longer runs; a previous run renamed aside is renamed
+    back if ``final`` is missing).
+    """
+
+    def __init__(self, final: str | os.PathLike[str]) -> None:
+        final = Path(final)
+        self.final = final.resolve() if final.is_symlink() else final
+        self.staging = self.final.with_name(f"{self.final.name}{STAGING}{os.getpid()}")
+        self.committed = False
+
+    def __enter__(self) -> RunFolder:
+        recover(self.final)
+        shutil.rmtree(self.staging, ignore_errors=True)
+        self.staging.mkdir(parents=True)
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        if not self.committed:
+            shutil.rmtree(self.staging, ignore_errors=True)
+
+    def where(self, path: str | os.PathLike[str]) -> Path:
+        """``path`` moved into the staging folder if it lies in ``final`` (TensorBoard logs
+        under ``runs/<run name>`` when that is the checkpoint folder too), else ``path``."""
+        path, final = Path(path).resolve(), self.final.resolve()
+        if path == final or final in path.parents:
+            return self.staging.joinpath(path.relative_to(final))
+        return Path(path)
+
+    def commit(self) -> None:
+        """Swap the complete staging folder in for ``final`` (signals held meanwhile)."""
+        held = {signal.SIGINT, signal.SIGTERM}
+        old = signal.pthread_sigmask(signal.SIG_BLOCK, held)
+        try:
+            if not self.final.exists():
+                os.rename(self.staging, self.final)
+            elif _exchange(self.staging, self.final):
+                shutil.rmtree(self.staging)  # now the previous run
+            else:
+                aside = self.final.with_name(f"{self.final.name}{ASIDE}{os.getpid()}")
+                os.rename(self.final, aside)
+                os.rename(self.staging, self.final)
+                shutil.rmtree(aside)
+            self.committed = True
+            _fsync_folder(self.final.parent)
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+def recover(final: Path) -> None:
+    """Remove what killed runs left beside ``final``: ``<final>.tmp-<pid>`` folders of
+    processes that no longer run; a ``<final>.old-<pid>`` is renamed back to ``final`` if
+    ``final`` is missing (a kill inside the swap's fallback), else removed."""
+    parent = final.parent if final.parent.is_dir() else None
+    if parent is None:
+        return
+    for entry in sorted(parent.iterdir()):
+        for mark in (STAGING, ASIDE):
+            pid = entry.name[len(final.name) + len(mark) :]
+            if not (entry.name.startswith(final.name + mark) and pid.isdigit()):
+                continue
+            if int(pid) == os.getpid() or _alive(int(pid)):
+                continue
+            if mark == ASIDE and not final.exists():
+                os.rename(entry, final)
+            else:
+                shutil.rmtree(entry, ignore_errors=True)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    try:  # a zombie no one has reaped yet runs no more
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return True
+    return state != "Z"
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Swap two paths in one step (``renameat2(RENAME_EXCHANGE)``); False where unsupported."""
+    try:
+        fn = ctypes.CDLL(None, use_errno=True).renameat2
+    except (OSError, AttributeError):
+        return False
+    fn.argtypes = [ctypes.c_int, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_uint]
+    at_fdcwd, rename_exchange = -100, 2
+    return fn(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), rename_exchange) == 0
+
+
+def _fsync_folder(folder: Path) -> None:
+    with contextlib.suppress(OSError):
+        fd = os.open(folder, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
 
 
 #: Where the benchmark (``python -m baselines.compare``) loads its RL checkpoints from.
@@ -286,9 +514,6 @@ def plain_learning_rate(model: Any, args: Any) -> None:
     model.learning_rate = float(args.learning_rate)
 
 
-MODES = ("shared", "independent")
-
-
 def check_mode(mode: str) -> str:
     from posc_env.validation import check_choice
 
@@ -299,13 +524,15 @@ def train_independent(
     args: Any,
     algo: str,
     make_model: Any,
-    save_dir: Path,
+    folder: RunFolder,
     argv: list[str] | None,
     run: str,
     kwargs: dict[str, Any],
     rounds: int = 4,
 ) -> dict[str, Any]:
-    """Independent learners: one model per agent on its :class:`~posc_env.rl.sb3.AgentView`.
+    """Independent learners: one model per agent on its :class:`~posc_env.rl.sb3.AgentView`,
+    written into ``folder.staging`` (agent ``a``'s part in ``<folder>/<a>``, checked to lie
+    inside it).
 
     ``rounds`` times over the agents, agent i learns for
     ``total_timesteps / (rounds * N)`` steps while every other agent acts with its own learner
@@ -333,8 +560,8 @@ def train_independent(
         if args.normalize:
             venv = VecNormalize(venv, norm_reward=args.norm_reward, clip_obs=10.0, gamma=args.gamma)
         venvs[a] = venv
-        sub = save_dir / a
-        logger = make_logger(args, sub, Path(args.runs_dir) / run / "tensorboard" / a)
+        tb = inside(folder.where(inside(args.runs_dir, run)), "tensorboard", a)
+        logger = make_logger(args, inside(folder.staging, a), tb)
         models[a] = make_model(args, venv, logger)
     chunk = max(1, args.total_timesteps // (rounds * len(agents)))
     t0 = time.perf_counter()
@@ -362,8 +589,8 @@ def train_independent(
     for a in agents:
         plain_learning_rate(models[a], args)
         norm = ObsNormalizer.from_vecnormalize(venvs[a]) if args.normalize else None
-        drop_stale_normalizer(save_dir / a, norm)
-        files.update(save_checkpoint_part(save_dir / a, models[a], norm, prefix=f"{a}/"))
+        part = inside(folder.staging, a)
+        files.update(save_checkpoint_part(part, models[a], norm, prefix=f"{a}/"))
         total += int(models[a].num_timesteps)
     env = posc_env.parallel_env(**kwargs)
     config = {
@@ -376,9 +603,7 @@ def train_independent(
         "files": files,
         "layout": {a: layout_record(env, a) for a in agents},
     }
-    (save_dir / "config.json").write_text(json.dumps(config, indent=2) + "\n")
-    print(f"{algo} independent seed {args.seed}: {total} steps in {wall:.1f} s -> {save_dir}")
-    print(where_note(algo, args.seed, save_dir))
+    write_config(folder.staging, config)
     return config
 
 
@@ -391,6 +616,10 @@ def train(
     argv: list[str] | None,
 ) -> dict[str, Any]:
     """Check the arguments, build the envs, train, save; returns the checkpoint's config.
+
+    Everything is checked before anything is written (:func:`resolved_env`,
+    :func:`check_output`); the run is written into a :class:`RunFolder` swapped in for the
+    checkpoint folder when complete.
 
     Parameters
     ----------
@@ -415,11 +644,38 @@ def train(
         args = dataclasses.replace(args, action_scale=args.residual_scale)
         key = "residual"
     kwargs = resolved_env(args)
-    seed_everything(args.seed, args.threads)
     run = run_name(args, algo)
-    save_dir = save_dir_of(args, run)
-    if args.mode == "independent":
-        return train_independent(args, algo, make_model, save_dir, argv, run, kwargs)
+    save_dir = check_output(args, run)
+    seed_everything(args.seed, args.threads)
+    with RunFolder(save_dir) as folder:
+        if args.mode == "independent":
+            config = train_independent(args, algo, make_model, folder, argv, run, kwargs)
+        else:
+            config = train_shared(
+                args, algo, make_model, learn, chunk_steps, argv, run, kwargs, folder
+            )
+        folder.commit()
+    mode = " independent" if args.mode == "independent" else ""
+    print(
+        f"{algo}{mode} seed {args.seed}: {config['total_timesteps']} agent-steps in "
+        f"{config['wall_time_s']:.1f} s ({config['fps']:.0f} steps/s) -> {save_dir}"
+    )
+    print(where_note(key, args.seed, save_dir))
+    return config
+
+
+def train_shared(
+    args: Any,
+    algo: str,
+    make_model: Any,
+    learn: Any,
+    chunk_steps: int,
+    argv: list[str] | None,
+    run: str,
+    kwargs: dict[str, Any],
+    folder: RunFolder,
+) -> dict[str, Any]:
+    """One shared learner (:func:`train`'s arguments), written into ``folder.staging``."""
     venv = make_vec_env(args, kwargs)
     chunk = chunk_steps * venv.num_envs
     planned = planned_timesteps(args.total_timesteps, chunk)
@@ -429,15 +685,9 @@ def train(
             f"note: {algo} trains in whole chunks ({what} {venv.num_envs} slots = {chunk} "
             f"agent-steps): --total-timesteps {args.total_timesteps} trains {planned} agent-steps"
         )
-    logger = make_logger(args, save_dir, Path(args.runs_dir) / run)
+    logger = make_logger(args, folder.staging, folder.where(inside(args.runs_dir, run)))
     model = make_model(args, venv, logger)
     t0 = time.perf_counter()
     learn(model, venv)
     wall = time.perf_counter() - t0
-    config = save_run(model, venv, args, algo, save_dir, wall, run, argv)
-    print(
-        f"{algo} seed {args.seed}: {config['total_timesteps']} agent-steps in {wall:.1f} s "
-        f"({config['fps']:.0f} steps/s) -> {save_dir}"
-    )
-    print(where_note(key, args.seed, save_dir))
-    return config
+    return save_run(model, venv, args, algo, folder.staging, wall, run, argv)

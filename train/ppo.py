@@ -123,6 +123,23 @@ class Args:
     """show SB3's progress bar (tqdm + rich)"""
 
 
+#: The argparse type of each option (train.common.CHECKS and PPO's own).
+CHECKS = common.checks(
+    Args,
+    residual_scale=common.action_scale,
+    lr_schedule=cli.choice(*common.LR_SCHEDULES),
+    n_steps=cli.positive_int,
+    batch_size=cli.integer(2),  # SB3 normalises advantages over each minibatch
+    n_epochs=cli.positive_int,
+    gae_lambda=cli.unit_interval,
+    clip_range=cli.fraction,
+    ent_coef=cli.nonnegative_float,
+    vf_coef=cli.nonnegative_float,
+    max_grad_norm=cli.positive_float,
+    log_std_init=cli.real(-20.0, 2.0),
+)
+
+
 def make_model(args: Args, venv, logger=None):
     from stable_baselines3 import PPO
 
@@ -154,7 +171,7 @@ def make_model(args: Args, venv, logger=None):
 
 def main(argv: list[str] | None = None) -> dict:
     argv = sys.argv[1:] if argv is None else argv
-    args = common.parse_args(Args, argv, __doc__.split("\n")[0], prog=PROG)
+    args = common.parse_args(Args, argv, __doc__.split("\n")[0], prog=PROG, checks=CHECKS)
 
     def learn(model, venv):
         model.learn(total_timesteps=args.total_timesteps, progress_bar=args.progress_bar)

@@ -22,10 +22,13 @@ defaults, so they stay (results/tuning/README.md).
 
 from __future__ import annotations
 
+import argparse
+import math
 import sys
 from dataclasses import dataclass
 
 from posc_env import cli
+from posc_env.errors import ValidationError
 from posc_env.threads import limit_blas_threads
 from train import common
 
@@ -109,6 +112,33 @@ class Args:
     """show SB3's progress bar (tqdm + rich)"""
 
 
+def ent_coef(text: str) -> str:
+    """An argparse type: ``'auto'``, ``'auto_<initial value>'`` or a fixed coefficient > 0."""
+    number = text[len("auto_") :] if text.startswith("auto_") else text
+    if text != "auto":
+        try:
+            value = float(number)
+        except ValueError:
+            value = -1.0
+        if not (math.isfinite(value) and value > 0):
+            raise argparse.ArgumentTypeError(
+                f"must be 'auto', 'auto_<initial value>' or a number > 0; found {text!r}"
+            )
+    return text
+
+
+#: The argparse type of each option (train.common.CHECKS and SAC's own).
+CHECKS = common.checks(
+    Args,
+    buffer_size=cli.positive_int,
+    learning_starts=cli.nonnegative_int,
+    tau=cli.fraction,
+    train_freq=cli.positive_int,
+    gradient_steps=cli.positive_int,
+    ent_coef=ent_coef,
+)
+
+
 def make_model(args: Args, venv, logger=None):
     from stable_baselines3 import SAC
 
@@ -138,7 +168,11 @@ def make_model(args: Args, venv, logger=None):
 
 def main(argv: list[str] | None = None) -> dict:
     argv = sys.argv[1:] if argv is None else argv
-    args = common.parse_args(Args, argv, __doc__.split("\n")[0], prog=PROG)
+    args = common.parse_args(Args, argv, __doc__.split("\n")[0], prog=PROG, checks=CHECKS)
+    if args.buffer_size < args.batch_size:
+        raise ValidationError(
+            f"--buffer-size {args.buffer_size} is smaller than --batch-size {args.batch_size}"
+        )
 
     def learn(model, venv):
         # One log row per round of episodes (all slots of a copy finish together).
