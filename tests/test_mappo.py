@@ -218,9 +218,9 @@ def test_wrong_env_is_refused(trained):
 
 def test_command_line_errors_are_one_line(capsys):
     for argv, start in [
-        (["--critic", "both"], "critic must be one of 'central', 'local'; found 'both'"),
+        (["--critic", "both"], "argument --critic: must be one of 'central', 'local'; found"),
         (["--num-envs", "1"], "num_envs"),
-        (["--reward-scale", "0"], "reward_scale"),
+        (["--reward-scale", "0"], "argument --reward-scale: must be a number > 0"),
     ]:
         with pytest.raises(SystemExit) as exc:
             cli.main(mappo.main, mappo.PROG, argv)

@@ -16,23 +16,26 @@ Trains on the benchmark config ``"bench-v0"`` (copies alternate d = 0 and d = |s
 train.ppo). Writes TensorBoard logs to ``runs/<run name>`` and ``weights.npz``, ``progress.csv``
 and ``config.json`` to ``--save-dir`` (default: the run's folder). The benchmark loads
 ``checkpoints/mappo_s<seed>`` / ``ippo_s<seed>``; only an explicit ``--save-dir`` replaces them.
+Every option is checked before anything is built, and the run is written into a sibling folder
+swapped in when complete (:class:`train.common.RunFolder`): a kill keeps the previous checkpoint.
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
 import math
 import sys
 import time
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 import posc_env
 from posc_env import cli
+from posc_env.files import atomic_write, inside
 from posc_env.threads import limit_blas_threads
 from train import common
 
@@ -110,18 +113,30 @@ class Args:
     """show a progress bar (tqdm)"""
 
 
+#: The argparse type of each option (train.common.CHECKS and MAPPO's own).
+CHECKS = common.checks(
+    Args,
+    exp_name=cli.name(allow_empty=True),
+    critic=cli.choice("central", "local"),
+    num_envs=cli.integer(1, common.ENVS_MAX),
+    rollout_steps=cli.positive_int,
+    minibatch_size=cli.positive_int,
+    n_epochs=cli.positive_int,
+    gae_lambda=cli.unit_interval,
+    clip_range=cli.fraction,
+    ent_coef=cli.nonnegative_float,
+    max_grad_norm=cli.positive_float,
+    init_std=cli.real(0.0, 10.0, lo_open=True),
+)
+
+
 def check(args: Args) -> None:
-    """Every value checked before anything is built or written."""
+    """What the option types cannot check alone, before anything is built or written."""
     from posc_env.rl.marl import CRITICS
-    from posc_env.validation import check_choice, check_integer, check_positive_scalar
+    from posc_env.validation import check_choice, check_integer
 
     check_choice(args.critic, "critic", tuple(CRITICS))
-    check_choice(args.disturbance, "disturbance", ("none", "abs_sin", "mixed"))
-    for name in ("total_timesteps", "rollout_steps", "minibatch_size", "n_epochs", "net_width"):
-        check_integer(getattr(args, name), name, minimum=1)
     check_integer(args.num_envs, "num_envs", minimum=2 if args.disturbance == "mixed" else 1)
-    for name in ("learning_rate", "reward_scale", "init_std", "action_scale", "max_grad_norm"):
-        check_positive_scalar(getattr(args, name), name)
 
 
 def make_envs(args: Args, kwargs: dict[str, Any]) -> list[Any]:
@@ -198,8 +213,48 @@ class EpisodeReturns:
 
 def main(argv: list[str] | None = None) -> dict:
     argv = sys.argv[1:] if argv is None else argv
-    args = common.parse_args(Args, argv, __doc__.split("\n")[0], prog=PROG)
+    args = common.parse_args(Args, argv, __doc__.split("\n")[0], prog=PROG, checks=CHECKS)
     check(args)
+    from posc_env.rl import marl
+
+    algo = marl.CRITICS[args.critic]
+    args.exp_name = args.exp_name or algo
+    kwargs = common.resolved_env(args)
+    run = common.run_name(args, algo)
+    save_dir = common.check_output(args, run)
+    common.seed_everything(args.seed, args.threads)
+    with common.RunFolder(save_dir) as folder:
+        with contextlib.ExitStack() as cleanup:  # collectors and writer end, however it ends
+            config = train(args, algo, kwargs, run, folder, argv, cleanup)
+        folder.commit()
+    print(
+        f"{algo} seed {args.seed}: {config['total_timesteps']} agent-steps in "
+        f"{config['wall_time_s']:.1f} s ({config['fps']:.0f} steps/s) -> {save_dir}"
+    )
+    print(common.where_note(algo, args.seed, save_dir))
+    return config
+
+
+def write_progress(path: Any, rows: list[dict[str, Any]]) -> None:
+    """The log rows as progress.csv (SB3's columns), written atomically."""
+    with atomic_write(path, "w", newline="") as f:
+        out = csv.DictWriter(f, fieldnames=list(rows[0]))
+        out.writeheader()
+        out.writerows({k: ("" if v is None else v) for k, v in r.items()} for r in rows)
+
+
+def train(
+    args: Args,
+    algo: str,
+    kwargs: dict[str, Any],
+    run: str,
+    folder: Any,
+    argv: list[str],
+    cleanup: contextlib.ExitStack,
+) -> dict[str, Any]:
+    """Build, train and save into ``folder.staging`` (a :class:`train.common.RunFolder`);
+    returns the checkpoint's config. The collectors and the TensorBoard writer are closed by
+    ``cleanup``."""
     import torch
     from tensordict.nn import TensorDictSequential
     from torchrl.collectors import Collector
@@ -208,12 +263,7 @@ def main(argv: list[str] | None = None) -> dict:
 
     from posc_env.rl import marl
 
-    algo = marl.CRITICS[args.critic]
-    args.exp_name = args.exp_name or algo
-    kwargs = common.resolved_env(args)
-    common.seed_everything(args.seed, args.threads)
-    run = common.run_name(args, algo)
-    save_dir = common.save_dir_of(args, run)
+    save_dir = folder.staging
     envs = make_envs(args, kwargs)
     layout = marl.MarlLayout.from_env(envs[0])
     groups = [g for g, *_ in layout.groups]
@@ -232,6 +282,8 @@ def main(argv: list[str] | None = None) -> dict:
         )
         for e, f in zip(envs, frames, strict=True)
     ]
+    for c in collectors:
+        cleanup.callback(c.shutdown)
     batch_size = sum(frames)
     per_batch = batch_size * n_agents
     iterations = max(1, math.ceil(args.total_timesteps / per_batch))
@@ -251,12 +303,12 @@ def main(argv: list[str] | None = None) -> dict:
         sampler=SamplerWithoutReplacement(),
         batch_size=min(args.minibatch_size, batch_size),
     )
-    save_dir.mkdir(parents=True, exist_ok=True)
     writer = None
     if args.tensorboard:
         from torch.utils.tensorboard import SummaryWriter
 
-        writer = SummaryWriter(str(Path(args.runs_dir) / run))
+        writer = SummaryWriter(str(folder.where(inside(args.runs_dir, run))))
+        cleanup.callback(writer.close)
     log_rows: list[dict[str, Any]] = []
     returns = EpisodeReturns()
     streams = [iter(c) for c in collectors]
@@ -311,14 +363,7 @@ def main(argv: list[str] | None = None) -> dict:
                     if v is not None:
                         writer.add_scalar(k, v, steps)
     wall = time.perf_counter() - t0
-    for c in collectors:
-        c.shutdown()
-    if writer is not None:
-        writer.close()
-    with (save_dir / "progress.csv").open("w", newline="") as f:
-        out = csv.DictWriter(f, fieldnames=list(log_rows[0]))
-        out.writeheader()
-        out.writerows({k: ("" if v is None else v) for k, v in r.items()} for r in log_rows)
+    write_progress(inside(save_dir, "progress.csv"), log_rows)
     import tensordict
     import torchrl
 
@@ -346,13 +391,7 @@ def main(argv: list[str] | None = None) -> dict:
         "fps": round(steps / max(wall, 1e-9), 1),
         "layout": layout.record(),
     }
-    config = marl.save_checkpoint(save_dir, actors, critics, config)
-    print(
-        f"{algo} seed {args.seed}: {steps} agent-steps in {wall:.1f} s "
-        f"({config['fps']:.0f} steps/s) -> {save_dir}"
-    )
-    print(common.where_note(algo, args.seed, save_dir))
-    return config
+    return marl.save_checkpoint(save_dir, actors, critics, config)
 
 
 if __name__ == "__main__":
