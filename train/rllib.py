@@ -17,22 +17,29 @@ the inputs the reference controller uses instead of kicks of +-1000.
 
 Writes TensorBoard logs to ``runs/<run_name>``, and the RLlib checkpoint (``checkpoint/``),
 ``progress.csv`` and ``config.json`` (arguments, env, commit, versions, wall time, the nodes
-the env runners ran on) to ``--save-dir`` (default ``runs/<run_name>/``).
+the env runners ran on) to ``--save-dir`` (default ``runs/<run_name>/``), through a sibling
+folder swapped in when complete (:class:`train.common.RunFolder`). Every option is checked
+before Ray starts, and without ray installed the command says so in one line.
 """
 
 from __future__ import annotations
 
 import csv
 import dataclasses
+import importlib.util
 import json
 import os
 import sys
 import time
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
+from posc_env import cli
+from posc_env.errors import ValidationError
+from posc_env.files import atomic_write, atomic_write_text, inside
 from train import common
+
+PROG = "python -m train.rllib"
 
 
 @dataclass
@@ -100,6 +107,48 @@ class Args:
     """env steps each env runner samples per timed round (--measure-sampling)"""
     measure_out: str = ""
     """JSON file for the --measure-sampling results (printed only if empty)"""
+
+
+#: The argparse type of each option (train.common.CHECKS and RLlib's own).
+CHECKS = common.checks(
+    Args,
+    policies=cli.choice("per-type", "shared"),
+    iterations=cli.positive_int,
+    num_env_runners=cli.integer(0, 4096),
+    num_envs_per_env_runner=cli.integer(1, common.ENVS_MAX),
+    rollout_fragment_length=cli.positive_int,
+    train_batch_size=cli.positive_int,
+    minibatch_size=cli.positive_int,
+    num_epochs=cli.positive_int,
+    gae_lambda=cli.unit_interval,
+    num_cpus=cli.nonnegative_int,
+    measure_sampling=cli.integer_list,
+    measure_steps=cli.positive_int,
+)
+
+
+def check(args: Args) -> None:
+    """What the option types cannot check alone, before Ray starts: the batch sizes, the
+    output folders, and ray itself."""
+    from posc_env.rl.rllib import POLICIES
+    from posc_env.validation import check_choice
+
+    check_choice(args.policies, "policies", POLICIES)
+    if args.minibatch_size > args.train_batch_size:
+        raise ValidationError(
+            f"--minibatch-size {args.minibatch_size} is larger than --train-batch-size "
+            f"{args.train_batch_size} (RLlib needs a minibatch within one training batch)"
+        )
+    if args.measure_sampling and not [c for c in args.measure_sampling.split(",") if c.strip()]:
+        raise ValidationError("--measure-sampling names no env-runner count")
+    if args.measure_out:
+        cli.check_writable(args.measure_out, "--measure-out", kind="file")
+    if importlib.util.find_spec("ray") is None:
+        raise ValidationError(
+            "train.rllib needs ray[rllib], which is not installed in this Python; install it in "
+            "a virtual environment of its own: python -m venv venv-rllib && venv-rllib/bin/pip "
+            'install -e ".[rllib]"'
+        )
 
 
 def env_config(args: Args) -> dict[str, Any]:
@@ -204,13 +253,27 @@ def scalars(result: dict[str, Any], prefix: str = "") -> dict[str, float]:
 
 
 def train(args: Args, argv: list[str]) -> dict[str, Any]:
+    """Train into the run folder (staged, swapped in when complete); its config.json."""
+    run = common.run_name(args, "rllib_ppo")
+    final = common.check_output(args, run)
+    with common.RunFolder(final) as folder:
+        config = _train(args, argv, run, folder)
+        folder.commit()
+    print(
+        f"rllib ppo seed {args.seed}: {args.iterations} iterations, {config['env_steps']} env "
+        f"steps in {config['wall_time_s']:.1f} s on {len(set(config['env_runner_nodes']))} "
+        f"node(s) -> {final}"
+    )
+    return config
+
+
+def _train(args: Args, argv: list[str], run: str, folder: common.RunFolder) -> dict[str, Any]:
+    """:func:`train` into ``folder.staging``."""
     import ray
     import ray.rllib
     import torch
 
-    run = common.run_name(args, "rllib_ppo")
-    save_dir = Path(args.save_dir) if args.save_dir else Path(args.runs_dir) / run
-    save_dir.mkdir(parents=True, exist_ok=True)
+    save_dir = folder.staging
     cluster = init_ray(args)
     try:
         algo = make_config(args).build_algo()
@@ -219,7 +282,7 @@ def train(args: Args, argv: list[str]) -> dict[str, Any]:
         if args.tensorboard:
             from torch.utils.tensorboard import SummaryWriter
 
-            writer = SummaryWriter(str(Path(args.runs_dir) / run))
+            writer = SummaryWriter(str(folder.where(inside(args.runs_dir, run))))
         rows: list[dict[str, float]] = []
         t0 = time.perf_counter()
         for it in range(args.iterations):
@@ -235,7 +298,7 @@ def train(args: Args, argv: list[str]) -> dict[str, Any]:
         if writer is not None:
             writer.close()
         keys = sorted({k for r in rows for k in r})
-        with open(save_dir / "progress.csv", "w", newline="") as f:
+        with atomic_write(inside(save_dir, "progress.csv"), "w", newline="") as f:
             w = csv.DictWriter(f, fieldnames=keys)
             w.writeheader()
             w.writerows(rows)
@@ -248,7 +311,7 @@ def train(args: Args, argv: list[str]) -> dict[str, Any]:
             "run_name": run,
             "args": dataclasses.asdict(args),
             "env": env_config(args),
-            "command": "python -m train.rllib" + (" " + " ".join(argv) if argv else ""),
+            "command": PROG + (" " + " ".join(argv) if argv else ""),
             "git": common.git_commit(),
             "cluster": cluster,
             "env_runner_nodes": nodes,
@@ -263,12 +326,8 @@ def train(args: Args, argv: list[str]) -> dict[str, Any]:
             ),
             "wall_time_s": round(wall, 2),
         }
-        (save_dir / "config.json").write_text(json.dumps(config, indent=2) + "\n")
+        common.write_config(save_dir, config)
         algo.stop()
-        print(
-            f"rllib ppo seed {args.seed}: {args.iterations} iterations, {steps} env steps in "
-            f"{wall:.1f} s on {len(set(nodes))} node(s) -> {save_dir}"
-        )
         return config
     finally:
         ray.shutdown()
@@ -316,17 +375,14 @@ def measure_sampling(args: Args) -> list[dict[str, Any]]:
     finally:
         ray.shutdown()
     if args.measure_out:
-        Path(args.measure_out).write_text(json.dumps(out, indent=2) + "\n")
+        atomic_write_text(args.measure_out, json.dumps(out, indent=2) + "\n")
     return out
 
 
 def main(argv: list[str] | None = None) -> Any:
     argv = sys.argv[1:] if argv is None else argv
-    args = common.parse_args(Args, argv, description=__doc__.split("\n")[0])
-    from posc_env.rl.rllib import POLICIES
-    from posc_env.validation import check_choice
-
-    check_choice(args.policies, "policies", POLICIES)
+    args = common.parse_args(Args, argv, __doc__.split("\n")[0], prog=PROG, checks=CHECKS)
+    check(args)
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     if args.measure_sampling:
         return measure_sampling(args)
@@ -334,4 +390,4 @@ def main(argv: list[str] | None = None) -> Any:
 
 
 if __name__ == "__main__":
-    main()
+    cli.main(main, PROG)
