@@ -122,7 +122,7 @@ def test_zero_frequency_gain_is_the_sweep_peak(sc, designs, key):
         loop = tracking_loop(a, g.K1, g.K3)
         g0 = zero_frequency_gain(*loop)
         peak, w_peak = frequency_sweep_gain(*loop, omegas=w)
-        assert g0 == pytest.approx(g.certificate.l2_gain, rel=1e-12)
+        assert g0 <= g.certificate.l2_gain <= g0 * (1 + 1e-9)  # the proven bound
         assert peak == pytest.approx(g0, rel=1e-9)
         assert w_peak == 0.0
         assert frequency_sweep_gain(*loop, omegas=w[1:])[0] <= g0 * (1 + 1e-9)

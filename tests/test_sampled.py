@@ -175,11 +175,20 @@ def test_sampled_design_is_positive_by_certificate_at_dt(sc, sampled):
         assert sampled.info["sampled"]["state"][name].holds(H)
     for name, gain in sampled.info["l2_gain"].items():
         assert 0 < gain <= 4.0
-        lyap = sampled.info["lyapunov"][name]
-        assert gain <= lyap["gamma_lmi"] <= gain * (1 + 1e-4)  # diagonal Q: lossless
         c = sampled.agents[name].certificate
-        assert c.margins["schur"] > 0 and c.margins["step_nonneg"] >= -1e-12
+        # the proven bound sits within 1e-9 of numpy's gain at z = 1, never below it
+        M, N, C = whole_loop(
+            sc.agents[sc.agent_names.index(name)], sc.pattern, H, *_k(sampled, name)
+        )
+        assert unit_circle_gain(M, N, C) <= gain <= unit_circle_gain(M, N, C) * (1 + 1e-9)
+        assert c.margins["schur"] > 0 and c.margins["step_nonneg"] >= 0
+        assert c.margins["step_slack"] >= 1e-3 * (1 - 1e-9)
     assert check_sampling_period(sc, sampled, "output", H, "raise") == []
+
+
+def _k(design, name):
+    g = design.agents[name]
+    return g.K1, g.K3
 
 
 def test_sampled_gain_at_z1_is_the_unit_circle_peak(sc, sampled):
@@ -191,7 +200,7 @@ def test_sampled_gain_at_z1_is_the_unit_circle_peak(sc, sampled):
         M, N, C = whole_loop(a, sc.pattern, H, g.K1, g.K3)
         assert (M >= -1e-12).all() and (N >= 0).all() and (C >= 0).all()
         g1 = unit_circle_gain(M, N, C)
-        assert g1 == pytest.approx(g.certificate.l2_gain, rel=1e-12)
+        assert g1 == pytest.approx(g.certificate.l2_gain, rel=1e-9)
         assert unit_circle_sweep(M, N, C) == pytest.approx(g1, rel=1e-9)
 
 

@@ -524,10 +524,16 @@ def sampled_gains(
     else:
         K1, L = _output_design(agent, pattern, h, margin, slack)
         gam_syn = None
-    K1 = -canonical(-K1)
+    K1 = -canonical(-K1) + 0.0
     if L is not None:
         L = canonical(L)
     K2 = U - K1 @ X
+    found = unit_circle_gain(*whole_loop(agent, pattern, h, K1, L))
+    if gamma is not None and found > gamma:
+        raise DesignError(
+            f"{name}: the sampled design at h = {h:g} cannot meet gamma = {float(gamma):g}: the "
+            f"whole sampled loop it finds has ℓ2 gain {found:.4g} (its gain at z = 1)"
+        )
     cert = verify_sampled_gains(agent, pattern, h, X, U, K1, K2, L, gamma=gamma)
     info: dict[str, Any] = {
         "gamma_synthesis": gam_syn,

@@ -31,6 +31,12 @@ from typing import Any
 
 import numpy as np
 
+from posc_env.control.exact import (
+    is_negative_definite,
+    linear_lyapunov,
+    rational,
+    steady_gain_upper,
+)
 from posc_env.control.gains import Certificate
 from posc_env.control.regulator import regulator_residual
 from posc_env.errors import DesignError
@@ -243,7 +249,7 @@ def verify_gains(
 
     gain: float | None = None
     if agent.D.size:
-        gain = zero_frequency_gain(*tracking_loop(agent, K1, K3))
+        gain = _proven_gain(agent, K1, K3)
         if output:
             g_state = zero_frequency_gain(*tracking_loop(agent, K1))
             if gain > g_state * (1 + 1e-9):
@@ -278,24 +284,41 @@ def verify_gains(
     )
 
 
-def theorem1_lmi(agent: Agent, Q: Array, gamma: float | None) -> Array:
+def _proven_gain(agent: Agent, K1: Array, K3: Array | None) -> float:
+    """The whole loop's zero-frequency gain, bounded from above in exact arithmetic
+    (:func:`~posc_env.control.exact.steady_gain_upper`); numpy's value where no proof holds
+    (a loop whose Metzler matrix sits within rounding of non-Metzler)."""
+    A, N, C = tracking_loop(agent, K1, K3)
+    Am = np.where(np.eye(A.shape[0], dtype=bool), A, np.maximum(A, 0.0))
+    upper = steady_gain_upper(Am, np.maximum(N, 0.0), np.maximum(C, 0.0), discrete=False)
+    return zero_frequency_gain(A, N, C) if upper is None else upper
+
+
+def theorem1_lmi(agent: Agent, Q: Array, gamma: float | None, exact: bool = False) -> Array:
     """Left side of Theorem 1's inequality (Corollary 1's when ``gamma`` is None).
 
     ``A Q + Q A^T - 2 B B^T + D D^T / gamma^2 + Q C^T C Q``; without gamma the last two terms
-    are dropped. Shape (n, n).
+    are dropped. Shape (n, n). ``exact``: in rational arithmetic (an object array of
+    :class:`~fractions.Fraction`, for :func:`~posc_env.control.exact.is_negative_definite`).
     """
-    A, B, C, D = agent.A, agent.B, agent.C, agent.D
+    A, B, C, D = (_num(v, exact) for v in (agent.A, agent.B, agent.C, agent.D))
+    Q = _num(Q, exact)
     M = A @ Q + Q @ A.T - 2 * B @ B.T
     if gamma is not None:
-        M = M + D @ D.T / gamma**2 + Q @ C.T @ C @ Q
-    return 0.5 * (M + M.T)
+        g = _num(np.float64(gamma), exact)[()]
+        M = M + D @ D.T / (g * g) + Q @ C.T @ C @ Q
+    return (M + M.T) / 2
 
 
-def theorem2_lmi(agent: Agent, P: Array) -> Array:
+def theorem2_lmi(agent: Agent, P: Array, exact: bool = False) -> Array:
     """Left side of Theorem 2's observer inequality ``A^T P + P A - 2 C^T C``, shape (n, n)."""
-    A, C = agent.A, agent.C
+    A, C, P = (_num(v, exact) for v in (agent.A, agent.C, P))
     M = A.T @ P + P @ A - 2 * C.T @ C
-    return 0.5 * (M + M.T)
+    return (M + M.T) / 2
+
+
+def _num(value: Any, exact: bool) -> Any:
+    return rational(value) if exact else np.asarray(value, dtype=float)
 
 
 def _check_q(
@@ -312,11 +335,12 @@ def _check_q(
     margins["Q_lmi"] = -lam
     off = _offdiag_min(agent.A @ Q - agent.B @ agent.B.T)
     margins["Q_metzler"] = off
-    if lam >= 0:
+    if not is_negative_definite(theorem1_lmi(agent, Q, gamma, exact=True)):
         ok = False
         notes.append(
-            f"Q does not satisfy the matrix inequality of {label} (largest eigenvalue "
-            f"{lam:.4g} >= 0); the gains were verified directly"
+            f"Q does not satisfy the matrix inequality of {label} (not negative definite in "
+            f"exact arithmetic; largest eigenvalue about {lam:.4g}); the gains were verified "
+            "directly"
         )
     if off < -METZLER_TOL:
         ok = False
@@ -332,11 +356,12 @@ def _check_p(
     margins["P_lmi"] = -lam
     off = _offdiag_min(P @ agent.A - agent.C.T @ agent.C)
     margins["P_metzler"] = off
-    if lam >= 0:
+    if not is_negative_definite(theorem2_lmi(agent, P, exact=True)):
         ok = False
         notes.append(
-            f"P does not satisfy A^T P + P A - 2 C^T C < 0 of {theorem or 'Theorem 2'} (largest "
-            f"eigenvalue {lam:.4g} >= 0); the gains were verified directly"
+            f"P does not satisfy A^T P + P A - 2 C^T C < 0 of {theorem or 'Theorem 2'} (not "
+            f"negative definite in exact arithmetic; largest eigenvalue about {lam:.4g}); the "
+            "gains were verified directly"
         )
     if off < -METZLER_TOL:
         ok = False
@@ -362,7 +387,10 @@ def _metzler_hurwitz(M: Array, label: str, key: str, name: str, margins: dict[st
     eig = np.linalg.eigvals(M)
     decay = float(-eig.real.max())
     margins[f"{key}_hurwitz"] = decay
-    if decay <= METZLER_TOL * scale:
+    # Proof: v > 0 with Mm v < 0 in exact arithmetic, for the Metzler majorant Mm (diagonal
+    # of M, |off-diagonal|), whose spectral abscissa bounds M's.
+    Mm = np.where(np.eye(M.shape[0], dtype=bool), M, np.abs(M))
+    if decay <= METZLER_TOL * scale or linear_lyapunov(Mm, discrete=False) is None:
         raise DesignError(
             f"{name}: {label} must be Hurwitz; it has an eigenvalue with real part {-decay:.4g}"
         )
