@@ -123,5 +123,8 @@ def test_space_matches_the_train_scripts_args():
 
 def test_default_out_is_untracked_and_bad_algo_is_refused():
     assert str(tune.out_dir(tune.Args(algo="sac"))) == "runs/tune-sac"
-    with pytest.raises(ValidationError, match="algo must be one of 'ppo', 'sac'"):
+    with pytest.raises(SystemExit) as exc:  # the option's type: one line, exit status 2
         tune.main(["--algo", "dqn"])
+    assert exc.value.code == 2
+    with pytest.raises(ValidationError, match="algo must be one of 'ppo', 'sac'"):
+        tune.script("dqn")

@@ -25,8 +25,10 @@ MedianPruner, which stops a trial worse than the median of the earlier trials at
 Writes ``trials.csv`` (every trial: params, value, state, agent-steps, wall), ``study.json``
 (budget, sampler, pruner, seed, best params and value, command, commit) and
 ``importances.{json,png}`` (``optuna.importance``) to ``--out`` (default ``runs/tune-<algo>``,
-untracked; a tracked folder only when named). ``--score`` evaluates checkpoint folders on the
-same objective instead (to compare configurations at the full budget).
+untracked; a tracked folder only when named), each file atomically (a kill leaves the previous
+version, never a truncated one). ``--score`` evaluates checkpoint folders on the same objective
+instead (to compare configurations at the full budget). Every option is checked before the
+study starts (one line, exit status 2).
 """
 
 from __future__ import annotations
@@ -44,7 +46,9 @@ import numpy as np
 
 import posc_env
 from posc_env import cli
+from posc_env.errors import ValidationError
 from posc_env.evaluation import metrics
+from posc_env.files import atomic_write, atomic_write_text, inside
 from posc_env.threads import limit_blas_threads
 from posc_env.validation import check_choice
 from train import common
@@ -93,6 +97,36 @@ class Args:
     command with OPENBLAS_NUM_THREADS, OMP_NUM_THREADS and MKL_NUM_THREADS)"""
     progress_bar: bool = True
     """show Optuna's progress bar"""
+
+
+#: The argparse type of each option.
+CHECKS = common.checks(
+    Args,
+    algo=cli.choice(*ALGOS),
+    n_trials=cli.nonnegative_int,
+    trial_timesteps=cli.nonnegative_int,
+    n_evaluations=cli.positive_int,
+    eval_episodes=cli.positive_int,
+    eval_seed=cli.seed,
+    n_startup_trials=cli.nonnegative_int,
+    n_warmup_evaluations=cli.nonnegative_int,
+    timeout=cli.nonnegative_int,
+)
+
+
+def check(args: Args) -> None:
+    """The output folder, or the checkpoint folders of ``--score``, before anything runs."""
+    if args.score:
+        folders = [f for f in args.score.split(",") if f]
+        if not folders:
+            raise ValidationError("--score names no checkpoint folder")
+        for folder in folders:
+            if not (Path(folder) / "config.json").is_file():
+                raise ValidationError(
+                    f"--score: {folder} is not a checkpoint folder (no config.json)"
+                )
+    else:
+        cli.check_writable(out_dir(args), "--out")
 
 
 # --- the search space (rl-baselines3-zoo's hyperparams_opt.py, on this task's Args) ---------------
@@ -336,7 +370,7 @@ def importances(study: Any) -> tuple[dict[str, float], str]:
 def write_trials_csv(study: Any, path: Path, names: list[str]) -> None:
     cols = ["number", "state", "value", *names, "agent_steps", "wall_s"]
     cols += ["ise_none", "ise_abs_sin", "intermediate"]
-    with open(path, "w", newline="") as f:
+    with atomic_write(path, "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(cols)
         for t in study.trials:
@@ -363,7 +397,8 @@ def plot_importances(imp: dict[str, float], path: Path, title: str) -> None:
     ax.set_xlabel("importance")
     ax.set_title(title, fontsize=9)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    with atomic_write(path, "wb") as f:
+        fig.savefig(f, format="png", dpi=110)
     plt.close(fig)
 
 
@@ -440,7 +475,7 @@ def tune(args: Args, argv: list[str] | None = None) -> dict[str, Any]:
     names = _space_names(args.algo)
 
     def save(study: Any, _trial: Any) -> None:  # after every trial: a study cut short is kept
-        write_trials_csv(study, out / "trials.csv", names)
+        write_trials_csv(study, inside(out, "trials.csv"), names)
 
     study.optimize(
         lambda t: run_trial(t, args, budget[1], env),
@@ -453,12 +488,13 @@ def tune(args: Args, argv: list[str] | None = None) -> dict[str, Any]:
     record = study_record(study, args, budget, wall, argv)
     imp, how = importances(study)
     record["importances"] = {"evaluator": how, "values": imp}
-    (out / "importances.json").write_text(
-        json.dumps({"evaluator": how, "importances": imp}, indent=2) + "\n"
+    atomic_write_text(
+        inside(out, "importances.json"),
+        json.dumps({"evaluator": how, "importances": imp}, indent=2) + "\n",
     )
     if imp:
-        plot_importances(imp, out / "importances.png", f"{args.algo.upper()}: {how}")
-    (out / "study.json").write_text(json.dumps(record, indent=2, default=str) + "\n")
+        plot_importances(imp, inside(out, "importances.png"), f"{args.algo.upper()}: {how}")
+    atomic_write_text(inside(out, "study.json"), json.dumps(record, indent=2, default=str) + "\n")
     print(
         f"{args.algo} study: {budget[0]} trials x {budget[1]} agent-steps in {wall:.0f} s; best "
         f"trial {record['best_trial']}: {record['best_value']} (defaults: "
@@ -490,8 +526,9 @@ def score_checkpoints(args: Args, folders: list[str]) -> dict[str, float]:
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     argv = sys.argv[1:] if argv is None else argv
-    args = common.parse_args(Args, argv, __doc__.split("\n")[0], prog=PROG)
+    args = common.parse_args(Args, argv, __doc__.split("\n")[0], prog=PROG, checks=CHECKS)
     check_choice(args.algo, "algo", ALGOS)
+    check(args)
     if args.score:
         return score_checkpoints(args, [f for f in args.score.split(",") if f])
     return tune(args, argv)
