@@ -21,6 +21,7 @@ from posc_env.control.generator import (
 )
 from posc_env.control.sampled import (
     ERROR_MODEL,
+    SLACK,
     SampledCertificate,
     certify_at,
     sampled_certificate,
@@ -54,6 +55,7 @@ def design(
     q_max: float = Q_MAX,
     dt: float | None = None,
     generator_bound: str = "lemma1",
+    slack: float = SLACK,
 ) -> Design:
     """Design and verify the distributed controller of a scenario.
 
@@ -81,6 +83,10 @@ def design(
     generator_bound : {"lemma1", "lyapunov"}
         The generator-gain condition checked: Lemma 1's (default, as in the paper) or the less
         conservative common-Lyapunov bound (:func:`~posc_env.control.generator.lyapunov_bound`).
+    slack : float
+        Sampled designs only: the relative slack kept on every entry of the one-step matrix
+        that a gain touches (default :data:`~posc_env.control.sampled.SLACK` = 1e-3; 0 gives
+        the tightest gains, whose certificate then rests on measurements read low alone).
 
     Returns
     -------
@@ -115,12 +121,13 @@ def design(
     q_max = check_positive_scalar(q_max, "q_max")
     h = None if dt is None else check_positive_scalar(dt, "dt")
     which = check_choice(generator_bound, "generator_bound", GENERATOR_BOUNDS)
+    slack = check_positive_scalar(slack, "slack", allow_zero=True)
     report = check_assumptions(scenario)
     bound = check_generator_gain(
         scenario.generator_gain, scenario.pattern.A0, lambdas=report.lambda2_lower, bound=which
     )
     if h is not None:
-        return _sampled_design(scenario, fb, gam, report, bound, which, h, margin, t0)
+        return _sampled_design(scenario, fb, gam, report, bound, which, h, margin, slack, t0)
     per_type: list[AgentGains] = []
     for group, (X, U) in zip(report.types, report.regulator, strict=True):
         agent = scenario.agents[group[0]]
@@ -151,6 +158,7 @@ def _sampled_design(
     which: str,
     h: float,
     margin: float,
+    slack: float,
     t0: float,
 ) -> Design:
     per_type: list[AgentGains] = []
@@ -158,7 +166,13 @@ def _sampled_design(
     for group in report.types:
         agent = scenario.agents[group[0]]
         g, extra = sampled_gains(
-            agent, scenario.pattern, h, gam, output=fb == "output", margin=max(margin, 1e-6)
+            agent,
+            scenario.pattern,
+            h,
+            gam,
+            output=fb == "output",
+            margin=max(margin, 1e-6),
+            slack=slack,
         )
         per_type.append(g)
         extras[agent.name] = extra

@@ -52,8 +52,11 @@ class BatchedReferencePolicy:
             FEEDBACKS,
             check_sampling_period,
             observer_for,
+            read_low,
             resolve_design,
         )
+
+        self._read_low = read_low  # measurements read low (ReferencePolicy's module docstring)
         from posc_env.sim.engine import block_diag
         from posc_env.validation import check_choice
 
@@ -157,7 +160,7 @@ class BatchedReferencePolicy:
             )
         T = obs.reshape(E, N * D).T  # (N D, E): rows are entries, copies along the row
         w = T[self._idx_w].astype(np.float64, copy=False)
-        own = T[self._idx_own].astype(np.float64, copy=False)
+        own = self._read_low(T[self._idx_own].astype(np.float64, copy=False), obs.dtype)
         b = self.action_bound
         if self.feedback == "state":
             u = self._K1 @ own

@@ -16,6 +16,15 @@ env's ``dt`` with ``u_i`` and ``y_i`` held over the step (zero-order hold)::
     xi_i[k+1] = e^{F_i dt} xi_i[k] + G_i [u_i[k]; y_i[k]],   F_i = A_i - K_3i C_i,
     G_i = ∫_0^dt e^{F_i s} ds [B_i, K_3i].
 
+Measurements are read low. An observation in a dtype narrower than the env's float64 state
+(float32 by default) is the true value rounded to nearest; the policy uses the low end of that
+rounding interval (:func:`read_low`), so every measured ``x_i`` or ``y_i`` it acts on is at most
+the truth. With ``-K1 >= 0`` and an observer gain ``Gy >= 0`` this keeps every certified loop
+positive: a measurement read low can only raise the next ``x`` (through ``-Bd K1``) and the
+observer error ``xbar = x - xi`` (through ``Gy``), never lower them. Rounding to nearest would
+instead let a zero-slack entry of the one-step matrix push a state below zero (about -1e-7 of
+the start's scale). float64 observations are the state itself and are used as they are.
+
 All agents are stacked: one block-diagonal product per step, whatever the number of agents.
 Agent i's action uses only agent i's observation (its own ``x_i`` or ``y_i`` and ``w_i``): the
 controller is distributed, and all communication happens in the generator.
@@ -169,6 +178,27 @@ def check_sampling_period(
         for msg in out:
             gymnasium.logger.warn(msg)
     return out
+
+
+def read_low(values: Array, dtype: Any) -> Array:
+    """Each entry of ``values`` (observations of dtype ``dtype``, as float64) lowered to the low
+    end of its rounding interval: ``v - |v| eps - tiny`` with ``eps`` the dtype's machine
+    epsilon (twice the round-to-nearest bound, so the float64 product's own rounding cannot
+    lift the result above the truth) and ``tiny`` its smallest subnormal. float64 (or wider)
+    observations are returned unchanged: they are the env's state exactly.
+
+    Parameters
+    ----------
+    values : ndarray
+        Measurements as float64.
+    dtype : numpy dtype
+        The dtype the env delivered them in.
+    """
+    dt = np.dtype(dtype)
+    if dt.kind != "f" or dt.itemsize >= 8:
+        return values
+    fi = np.finfo(dt)
+    return values - (np.abs(values) * float(fi.eps) + float(fi.smallest_subnormal))
 
 
 def observer_for(design: Design, agent: Any, K3: Any, dt: float) -> tuple[Array, Array]:
@@ -335,9 +365,9 @@ class ReferencePolicy:
         state : (sum n_i,) ndarray or None
             ``xi`` at the next sample (None for state feedback).
         """
-        flat = self._gather(observation)
+        flat, src = self._gather(observation)
         w = flat[self._idx_w]
-        own = flat[self._idx_own]
+        own = read_low(flat[self._idx_own], src)
         if self.feedback == "state":
             u = self._K1 @ own + self._K2 @ w
             return self._split(self._clip(u)), None
@@ -362,7 +392,7 @@ class ReferencePolicy:
 
     # --- helpers ---------------------------------------------------------------------------------
 
-    def _gather(self, observation: dict[str, Any]) -> Array:
+    def _gather(self, observation: dict[str, Any]) -> tuple[Array, Any]:
         if not isinstance(observation, dict):
             raise ValidationError(
                 f"observations must be a mapping agent -> array; found {type(observation).__name__}"
@@ -374,13 +404,14 @@ class ReferencePolicy:
                 f"observations: no observation for agent {exc.args[0]!r}; the reference "
                 "controller needs all agents"
             ) from None
-        flat = np.concatenate(parts).astype(np.float64, copy=False)
+        raw = np.concatenate(parts)
+        flat = raw.astype(np.float64, copy=False)
         if flat.shape != (self._obs_size,):
             raise ValidationError(
                 f"observations have {flat.size} entries in all; expected {self._obs_size} "
                 "(the env's observation layout)"
             )
-        return flat
+        return flat, raw.dtype
 
     def _clip(self, u: Array) -> Array:
         b = self.action_bound
