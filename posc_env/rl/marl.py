@@ -15,14 +15,19 @@ Observations (and the state) are standardised by fixed statistics measured on th
 rollout (buffers of the networks, saved with them).
 
 A checkpoint folder holds ``config.json`` (the command, the commit, the env, the layout, the
-hyper-parameters, the agent-steps and wall time, as the SB3 checkpoints) and ``weights.npz``
-(every tensor of the networks, read back with ``allow_pickle=False``); config.json records the
-SHA-256 of ``weights.npz``, which :func:`load_checkpoint` checks. Nothing is unpickled.
+hyper-parameters, the agent-steps and wall time, as the SB3 checkpoints, and the scenario's
+content hash) and ``weights.npz`` (every tensor of the networks); config.json records the
+SHA-256 of ``weights.npz``, which :func:`load_checkpoint` checks. Both are written atomically.
+Nothing is unpickled: ``weights.npz`` is opened as a zip, its member names and ``.npy`` headers
+(dtype, shape) are checked against the networks built from the checked config (``net_width``
+at most :data:`~posc_env.rl.checkpoint.MAX_LAYER_WIDTH`, all networks at most
+:data:`~posc_env.rl.checkpoint.MAX_PARAMETERS` parameters) before any array is read, and the
+arrays are read with ``allow_pickle=False``.
 """
 
 from __future__ import annotations
 
-import json
+import io
 import zipfile
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -32,7 +37,21 @@ from typing import Any
 import numpy as np
 
 from posc_env.errors import ValidationError
-from posc_env.rl.sb3 import _check_file, _read_json, check_action_scale, file_sha256
+from posc_env.files import atomic_write_bytes, inside
+from posc_env.rl.checkpoint import (
+    MAX_ARCHIVE_BYTES,
+    MAX_LAYER_WIDTH,
+    bounded_int,
+    check_parameters,
+    check_recorded_file,
+    checked_file,
+    env_from_config,
+    file_sha256,
+    mlp_parameters,
+    read_json,
+    save_config,
+)
+from posc_env.rl.sb3 import check_action_scale
 from posc_env.rl.torchrl import group_map
 from posc_env.validation import Array, check_positive_scalar
 
@@ -236,14 +255,17 @@ def save_checkpoint(
     critics: Mapping[str, Any],
     config: Mapping[str, Any],
 ) -> dict[str, Any]:
-    """Write ``weights.npz`` and ``config.json`` (``config`` plus the ``files`` record) into
-    ``folder``; returns the config written."""
+    """Write ``weights.npz`` and ``config.json`` (``config`` plus the ``files`` record and the
+    ``scenario`` record of :func:`~posc_env.rl.checkpoint.save_config`) into ``folder``, each
+    atomically (a full disk or a kill leaves the previous file; the error names the file);
+    returns the config written."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    np.savez(folder / WEIGHTS_FILE, **_tensors(actors, critics))
-    cfg = {**config, "files": {WEIGHTS_FILE: {"sha256": file_sha256(folder / WEIGHTS_FILE)}}}
-    (folder / "config.json").write_text(json.dumps(cfg, indent=2) + "\n")
-    return cfg
+    buf = io.BytesIO()
+    np.savez(buf, **_tensors(actors, critics))
+    atomic_write_bytes(inside(folder, WEIGHTS_FILE), buf.getvalue())
+    files = {WEIGHTS_FILE: {"sha256": file_sha256(folder / WEIGHTS_FILE)}}
+    return save_config(folder, {**config, "files": files})
 
 
 def _numpy_net(actor: Any) -> tuple[Array, Array, list[tuple[Array, Array]], float]:
@@ -333,29 +355,89 @@ class MarlPolicy:
         return self.predict(observation, deterministic=True)[0]
 
 
-def _load_weights(path: Path, actors: Mapping[str, Any], critics: Mapping[str, Any]) -> None:
+def network_parameters(layout: MarlLayout, critic: str, width: int) -> int:
+    """Parameters of the networks :func:`make_networks` builds (counted, not built)."""
+    count = 0
+    for _, _, d, m in layout.groups:
+        count += mlp_parameters([d, width, width, 2 * m]) + 2 * d  # policy, standardisation
+        cin = layout.state_dim + d if critic == "central" else d
+        count += mlp_parameters([cin, width, width, 1]) + 2 * cin
+    return count
+
+
+def _npy_header(member: Any, name: str, path: Path) -> tuple[tuple[int, ...], np.dtype]:
+    """Shape and dtype from the ``.npy`` header of an npz member (the header alone is read)."""
+    fmt = np.lib.format
     try:
-        with np.load(path, allow_pickle=False) as data:
-            arrays = {k: data[k] for k in data.files}
-    except ValueError as exc:  # pickled entries (allow_pickle=False refuses them)
+        with member as f:
+            version = fmt.read_magic(f)
+            read = fmt.read_array_header_1_0 if version == (1, 0) else fmt.read_array_header_2_0
+            shape, _, dtype = read(f)
+    except (ValueError, OSError, EOFError, zipfile.BadZipFile) as exc:
+        raise ValidationError(
+            f"{path}: member {name!r} is not a readable .npy array ({exc})"
+        ) from None
+    return shape, dtype
+
+
+def _read_weights(path: Path, expected: Mapping[str, Array]) -> dict[str, Array]:
+    """The arrays of ``weights.npz``: its members are checked (names, count, ``.npy`` headers:
+    no Python objects, the shapes and dtypes of ``expected``) before any array is read."""
+    arrays = {}
+    try:
+        with zipfile.ZipFile(path) as archive:
+            infos = archive.infolist()
+            if len(infos) > len(expected) + 8:
+                raise ValidationError(
+                    f"{path}: {len(infos)} members; the networks have {len(expected)} tensors"
+                )
+            names = [i.filename for i in infos]
+            if len(set(names)) != len(names):
+                twice = sorted({n for n in names if names.count(n) > 1})
+                raise ValidationError(f"{path}: member(s) {twice} appear more than once")
+            headers = {}
+            for info in infos:
+                if not info.filename.endswith(".npy"):
+                    raise ValidationError(f"{path}: member {info.filename!a} is not an .npy array")
+                key = info.filename[: -len(".npy")]
+                headers[key] = _npy_header(archive.open(info), info.filename, path)
+                if headers[key][1].hasobject:
+                    raise ValidationError(
+                        f"{path}: member {info.filename!r} holds Python objects, which are "
+                        "never unpickled (allow_pickle=False)"
+                    )
+            if sorted(headers) != sorted(expected):
+                lost = sorted(set(expected) - set(headers))
+                extra = sorted(set(headers) - set(expected))
+                raise ValidationError(
+                    f"{path}: tensors do not match the networks: missing {lost}, unexpected {extra}"
+                )
+            for k, (shape, dtype) in headers.items():
+                if shape != expected[k].shape or dtype != expected[k].dtype:
+                    raise ValidationError(
+                        f"{path}: tensor {k!r} has shape {shape} {dtype}; the network needs "
+                        f"{expected[k].shape} {expected[k].dtype}"
+                    )
+            for info in infos:  # every size is now the network's own
+                with archive.open(info) as f:
+                    arrays[info.filename[:-4]] = np.lib.format.read_array(f, allow_pickle=False)
+    except ValidationError:
+        raise
+    except ValueError as exc:
         raise ValidationError(f"{path}: {exc}") from None
-    except (OSError, EOFError, KeyError, zipfile.BadZipFile) as exc:  # a truncated/foreign file
+    except (OSError, EOFError, KeyError, zipfile.BadZipFile, NotImplementedError) as exc:
         raise ValidationError(
             f"{path}: not a readable .npz file ({type(exc).__name__}: {exc})"
         ) from None
+    return arrays
+
+
+def _load_weights(path: Path, actors: Mapping[str, Any], critics: Mapping[str, Any]) -> None:
     expected = _tensors(actors, critics)
-    if sorted(arrays) != sorted(expected):
-        lost = sorted(set(expected) - set(arrays))
-        extra = sorted(set(arrays) - set(expected))
-        raise ValidationError(
-            f"{path}: tensors do not match the networks: missing {lost}, unexpected {extra}"
-        )
+    arrays = _read_weights(path, expected)
     for k, v in arrays.items():
-        if v.shape != expected[k].shape or v.dtype != expected[k].dtype:
-            raise ValidationError(
-                f"{path}: tensor {k!r} has shape {v.shape} {v.dtype}; the network needs "
-                f"{expected[k].shape} {expected[k].dtype}"
-            )
+        if v.shape != expected[k].shape or v.dtype != expected[k].dtype:  # the data's own
+            raise ValidationError(f"{path}: tensor {k!r} does not match its header")
         if not np.isfinite(v).all():
             raise ValidationError(f"{path}: tensor {k!r} has NaN or infinite entries")
     for g in actors:
@@ -377,29 +459,37 @@ def load_checkpoint(path: str | Path, env: Any = None) -> MarlPolicy:
     path : str or Path
         Folder with ``config.json`` and ``weights.npz``.
     env : PositiveConsensusEnv, optional
-        The env to act in (default: one built from the checkpoint's env config); its groups and
-        sizes must be the ones trained on.
+        The env to act in (default: one built from the checkpoint's env config, whose
+        scenario must be the recorded one: see :func:`posc_env.rl.sb3.load_checkpoint`); its
+        groups and sizes must be the ones trained on.
 
     Raises
     ------
     ValidationError
         Naming the file: a missing or invalid ``config.json`` (keys, algorithm, action scale,
-        layout), a ``weights.npz`` whose SHA-256 differs from the recorded one (changed,
-        truncated or another checkpoint's), that is no readable npz, holds pickled objects,
-        tensors of other names or shapes, or NaN weights; an env of another layout, or whose
+        ``net_width``, layout, env keys, scenario), a ``weights.npz`` whose SHA-256 differs
+        from the recorded one (changed, truncated or another checkpoint's), that is no
+        readable npz, holds pickled objects, members of other names, shapes or dtypes, or NaN
+        weights; networks past the size limits; an env of another layout, or whose
         ``action_bound`` is below the checkpoint's ``action_scale``.
     """
     path = Path(path)
     cfg_file = path / "config.json"
     if not cfg_file.is_file():
         raise ValidationError(f"load_checkpoint: {cfg_file} not found (not a checkpoint folder)")
-    cfg = _read_json(cfg_file)
+    inside(path, "config.json")
+    cfg = read_json(cfg_file)
     if not isinstance(cfg, dict):
         raise ValidationError(f"{cfg_file}: not a mapping")
     for key in ("algo", "critic", "env", "action_scale", "net_width", "layout", "files"):
         if key not in cfg:
             raise ValidationError(f"{cfg_file}: missing key {key!r}")
-    if cfg["algo"] not in ALGOS or CRITICS.get(cfg["critic"]) != cfg["algo"]:
+    if (
+        not isinstance(cfg["algo"], str)
+        or not isinstance(cfg["critic"], str)
+        or cfg["algo"] not in ALGOS
+        or CRITICS.get(cfg["critic"]) != cfg["algo"]
+    ):
         raise ValidationError(
             f"{cfg_file}: algo {cfg['algo']!r} with critic {cfg['critic']!r} is not one of "
             f"{[f'{a} ({c} critic)' for c, a in CRITICS.items()]}"
@@ -407,13 +497,9 @@ def load_checkpoint(path: str | Path, env: Any = None) -> MarlPolicy:
     if not isinstance(cfg["env"], dict) or not isinstance(cfg["files"], dict):
         raise ValidationError(f"{cfg_file}: env and files must be mappings")
     scale = check_positive_scalar(cfg["action_scale"], "action_scale", str(cfg_file))
+    width = bounded_int(cfg["net_width"], "net_width", 1, MAX_LAYER_WIDTH, str(cfg_file))
     if env is None:
-        from posc_env import parallel_env
-
-        try:
-            env = parallel_env(**cfg["env"])
-        except (ValidationError, TypeError) as exc:
-            raise ValidationError(f"{cfg_file}: env: {exc}") from None
+        env = env_from_config(cfg, cfg_file)
     base = env.unwrapped
     layout = MarlLayout.from_env(base)
     if cfg["layout"] != layout.record():
@@ -422,9 +508,9 @@ def load_checkpoint(path: str | Path, env: Any = None) -> MarlPolicy:
             f"env has {layout.record()} (wrong env layout)"
         )
     check_action_scale(scale, base)
-    if not (path / WEIGHTS_FILE).is_file():
-        raise ValidationError(f"{path / WEIGHTS_FILE}: file not found")
-    _check_file(path, WEIGHTS_FILE, cfg["files"], cfg_file)
-    actors, crit = make_networks(layout, cfg["critic"], int(cfg["net_width"]), scale)
-    _load_weights(path / WEIGHTS_FILE, actors, crit)
+    check_parameters(network_parameters(layout, cfg["critic"], width), str(cfg_file))
+    weights = checked_file(path, WEIGHTS_FILE, MAX_ARCHIVE_BYTES)
+    check_recorded_file(path, WEIGHTS_FILE, cfg["files"], cfg_file)
+    actors, crit = make_networks(layout, cfg["critic"], width, scale)
+    _load_weights(weights, actors, crit)
     return MarlPolicy(actors, layout)

@@ -186,14 +186,20 @@ def load_residual(path: str | Path, env: Any = None) -> ResidualPolicy:
         The checkpoint folder.
     env : ParallelEnv of posc_env, optional
         The env (model) the policy acts in: the reference is designed on it and the shield
-        uses its matrices (default: one built from the checkpoint's env config).
+        uses its matrices (default: one built from the checkpoint's env config, whose scenario
+        must be the recorded one, as for :func:`~posc_env.rl.sb3.load_checkpoint`).
 
     Raises
     ------
     ValidationError
-        If the checkpoint was not trained with ``--residual``, and for every defect
-        :func:`~posc_env.rl.sb3.load_checkpoint` finds.
+        Naming ``config.json``: the checkpoint was not trained with ``--residual``, its env
+        config holds an unknown key or a value ``parallel_env`` refuses, or the reference
+        cannot be designed on the env; and for every defect
+        :func:`~posc_env.rl.sb3.load_checkpoint` finds (the model is read the same way:
+        nothing in the folder is unpickled, imported or evaluated).
     """
+    from posc_env.errors import DesignError
+    from posc_env.rl.checkpoint import env_from_config
     from posc_env.rl.sb3 import _config, _load_policy
 
     path = Path(path)
@@ -204,7 +210,10 @@ def load_residual(path: str | Path, env: Any = None) -> ResidualPolicy:
             "posc_env.rl.sb3.load_checkpoint"
         )
     if env is None:
-        import posc_env
-
-        env = posc_env.parallel_env(**cfg["env"])
-    return ResidualPolicy(_load_policy(path, cfg, cfg_file, env), ResidualController(env))
+        env = env_from_config(cfg, cfg_file)
+    policy = _load_policy(path, cfg, cfg_file, env)
+    try:
+        controller = ResidualController(env)
+    except (ValidationError, DesignError) as exc:
+        raise ValidationError(f"{cfg_file}: the reference controller: {exc}") from None
+    return ResidualPolicy(policy, controller)

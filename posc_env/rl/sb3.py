@@ -30,11 +30,12 @@ writes it) reaches SB3's logger as ``rollout/ep_rew_mean``, the mean *per-agent*
 
 from __future__ import annotations
 
-import hashlib
+import io
 import json
 import pickle
 import time
 import zipfile
+import zlib
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -44,7 +45,27 @@ import gymnasium
 import numpy as np
 
 from posc_env.envs.parallel import PositiveConsensusEnv
-from posc_env.errors import ValidationError
+from posc_env.errors import InputTypeError, ValidationError
+from posc_env.files import atomic_write_bytes, atomic_write_text, inside
+from posc_env.rl.checkpoint import (
+    MAX_ARCHIVE_BYTES,
+    MAX_DATA_BYTES,
+    MAX_DEPTH,
+    MAX_LAYER_WIDTH,
+    MiB,
+    agent_folder,
+    bounded_int,
+    check_parameters,
+    check_recorded_file,
+    checked_file,
+    env_from_config,
+    file_sha256,
+    mlp_parameters,
+    parse_json,
+    read_json,
+    read_member,
+    save_config,
+)
 from posc_env.validation import (
     Array,
     as_vector,
@@ -73,8 +94,10 @@ __all__ = [
     "ZeroInput",
     "check_action_scale",
     "convert_checkpoint",
+    "drop_stale_normalizer",
     "load_checkpoint",
     "save_checkpoint_part",
+    "save_config",
 ]
 
 
@@ -537,10 +560,10 @@ class ObsNormalizer:
         }
 
     def save(self, path: str | Path) -> Path:
-        """Write the statistics as JSON to ``path``."""
-        p = Path(path)
-        p.write_text(json.dumps(self.to_dict(), indent=1) + "\n", encoding="utf-8")
-        return p
+        """Write the statistics as JSON to ``path``, atomically (a temporary file beside it,
+        fsynced, renamed over it: a full disk or a kill leaves the previous file; the error
+        names ``path``)."""
+        return atomic_write_text(path, json.dumps(self.to_dict(), indent=1) + "\n")
 
     @classmethod
     def load(cls, path: str | Path) -> ObsNormalizer:
@@ -783,8 +806,8 @@ POLICY_CLASSES = {
     "ppo": ("stable_baselines3.common.policies", "ActorCriticPolicy"),
     "sac": ("stable_baselines3.sac.policies", "SACPolicy"),
 }
-#: The cloudpickled entries of SB3's ``data`` that :func:`load_checkpoint` replaces by objects
-#: it builds itself (so nothing in the file is unpickled); any other one is refused.
+#: The cloudpickled entries of SB3's ``data`` that may be present; none is ever unpickled
+#: (:func:`load_checkpoint` builds what it needs from plain values), any other is refused.
 SERIALIZED_KEYS = {
     "ppo": {
         "policy_class",
@@ -814,28 +837,126 @@ SERIALIZED_KEYS = {
         "ep_success_buffer",
     },
 }
+_COMMON_DATA_KEYS = {
+    "_current_progress_remaining",
+    "_episode_num",
+    "_n_updates",
+    "_num_timesteps_at_start",
+    "_stats_window_size",
+    "_total_timesteps",
+    "action_noise",
+    "batch_size",
+    "ent_coef",
+    "gamma",
+    "learning_rate",
+    "n_envs",
+    "n_steps",
+    "num_timesteps",
+    "policy_kwargs",
+    "sde_sample_freq",
+    "seed",
+    "start_time",
+    "tensorboard_log",
+    "use_sde",
+    "verbose",
+}
+#: Every key SB3 (2.x) writes into ``data``, per algorithm; a ``data`` with any other key (such
+#: as ``env``, which SB3's own loader would hand to ``gymnasium.make``) is refused. Of these,
+#: :func:`load_checkpoint` reads only :data:`DATA_KEYS_USED`; the rest are training state.
+DATA_KEYS = {
+    "ppo": _COMMON_DATA_KEYS
+    | SERIALIZED_KEYS["ppo"]
+    | {
+        "gae_lambda",
+        "max_grad_norm",
+        "n_epochs",
+        "normalize_advantage",
+        "rollout_buffer_kwargs",
+        "target_kl",
+        "vf_coef",
+    },
+    "sac": _COMMON_DATA_KEYS
+    | SERIALIZED_KEYS["sac"]
+    | {
+        "batch_norm_stats",
+        "batch_norm_stats_target",
+        "buffer_size",
+        "gradient_steps",
+        "learning_starts",
+        "optimize_memory_usage",
+        "replay_buffer_kwargs",
+        "target_entropy",
+        "target_update_interval",
+        "tau",
+        "use_sde_at_warmup",
+    },
+}
+#: The ``data`` keys the loader reads (each checked): the policy class (by its plain-text
+#: module and name), the spaces (their plain ``_shape``), the network sizes and options
+#: (``policy_kwargs``), ``use_sde``/``sde_sample_freq``, ``learning_rate`` (the unused
+#: optimizer's), ``seed`` (seeded on load, as SB3's loader does) and ``num_timesteps``.
+DATA_KEYS_USED = (
+    "policy_class",
+    "observation_space",
+    "action_space",
+    "policy_kwargs",
+    "use_sde",
+    "sde_sample_freq",
+    "learning_rate",
+    "seed",
+    "num_timesteps",
+)
+#: The members SB3 writes into model.zip; any other member is refused. Only ``data`` and
+#: ``policy.pth`` are read (the optimizers' state is not needed to act).
+MODEL_MEMBERS = frozenset(
+    {
+        "data",
+        "policy.pth",
+        "pytorch_variables.pth",
+        "policy.optimizer.pth",
+        "actor.optimizer.pth",
+        "critic.optimizer.pth",
+        "ent_coef_optimizer.pth",
+        "_stable_baselines3_version",
+        "system_info.txt",
+    }
+)
+#: The ``policy_kwargs`` a checkpoint may hold, with their kind (``net_arch`` is checked
+#: against :data:`~posc_env.rl.checkpoint.MAX_LAYER_WIDTH`, ``MAX_DEPTH`` and
+#: ``MAX_PARAMETERS``); anything else (an activation class, a features extractor, an optimizer
+#: class, which SB3 would unpickle) is refused.
+POLICY_KWARGS = {
+    "ppo": {
+        "net_arch": "net_arch",
+        "log_std_init": "real",
+        "ortho_init": "bool",
+        "full_std": "bool",
+        "use_expln": "bool",
+        "squash_output": "bool",
+        "share_features_extractor": "bool",
+    },
+    "sac": {
+        "net_arch": "net_arch",
+        "use_sde": "bool",
+        "log_std_init": "real",
+        "use_expln": "bool",
+        "clip_mean": "real",
+        "n_critics": "int",
+        "share_features_extractor": "bool",
+    },
+}
+#: Hidden layers SB3 builds when ``net_arch`` is absent.
+DEFAULT_NET_ARCH = {
+    "ppo": {"pi": [64, 64], "vf": [64, 64]},
+    "sac": {"pi": [256, 256], "qf": [256, 256]},
+}
+#: The value networks of ``net_arch`` per algorithm (the policy's is ``"pi"``).
+_VALUE_NET = {"ppo": "vf", "sac": "qf"}
 
 
 def _read_json(path: Path) -> Any:
-    """A JSON file, or a ValidationError naming it (missing, unreadable, truncated, invalid)."""
-    if not path.is_file():
-        raise ValidationError(f"{path}: file not found")
-    try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except UnicodeDecodeError as exc:
-        raise ValidationError(f"{path}: not UTF-8 text ({exc.reason})") from None
-    except json.JSONDecodeError as exc:
-        raise ValidationError(
-            f"{path}: not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg}); the "
-            "file is truncated or corrupted"
-        ) from None
-    except (ValueError, RecursionError) as exc:
-        raise ValidationError(f"{path}: not valid JSON ({exc})") from None
-
-
-def file_sha256(path: Path) -> str:
-    """Hex SHA-256 of a file's bytes."""
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    """A JSON file (bounded, duplicate keys refused), or a ValidationError naming it."""
+    return read_json(path)
 
 
 def layout_record(env: PositiveConsensusEnv, agent: str | None = None) -> dict[str, Any]:
@@ -855,61 +976,120 @@ def layout_record(env: PositiveConsensusEnv, agent: str | None = None) -> dict[s
     }
 
 
+def drop_stale_normalizer(folder: str | Path, normalizer: Any) -> None:
+    """Without a normalizer, remove a ``normalizer.json`` an earlier run left in ``folder``
+    (``load_checkpoint`` refuses a normalizer that config.json does not expect). Only that
+    name is removed, and only inside ``folder`` (a symbolic link is removed, not its target)."""
+    if normalizer is None:
+        inside(folder, ".")  # the folder itself, resolved
+        (Path(folder) / NORMALIZER_FILE).unlink(missing_ok=True)
+
+
 def save_checkpoint_part(
     folder: Path, model: Any, normalizer: ObsNormalizer | None, prefix: str = ""
 ) -> dict[str, dict[str, str]]:
-    """Write ``model.zip`` and (if any) ``normalizer.json`` into ``folder``.
+    """Write ``model.zip`` and (if any) ``normalizer.json`` into ``folder``, each atomically
+    (a temporary file in the folder, fsynced, then renamed over the old one: a full disk or a
+    kill leaves the previous file). Without a normalizer, a stale ``normalizer.json`` is removed.
+
+    ``prefix`` (``"<agent>/"`` for the per-agent parts of ``mode="independent"``) must be the
+    folder's own name, a valid name (:func:`posc_env.files.check_name`), so that a part never
+    lands outside its checkpoint.
 
     Returns the ``files`` records for config.json: ``{prefix + name: {"sha256": ...}}``; with
     them :func:`load_checkpoint` refuses a part that was replaced, truncated or swapped.
     """
+    import io
+
+    folder = Path(folder)
+    if prefix:
+        agent = prefix[:-1] if prefix.endswith("/") else prefix
+        agent_folder(folder.parent, agent, "save_checkpoint_part")
+        if folder.name != agent:
+            raise ValidationError(
+                f"save_checkpoint_part: prefix {prefix!r} is not the folder's name {folder.name!r}"
+            )
+        prefix = f"{agent}/"
     folder.mkdir(parents=True, exist_ok=True)
-    model.save(folder / MODEL_FILE)
+    buf = io.BytesIO()
+    model.save(buf)
+    atomic_write_bytes(folder / MODEL_FILE, buf.getvalue())
     names = [MODEL_FILE]
     if normalizer is not None:
         normalizer.save(folder / NORMALIZER_FILE)
         names.append(NORMALIZER_FILE)
+    else:
+        drop_stale_normalizer(folder, None)
     return {prefix + n: {"sha256": file_sha256(folder / n)} for n in names}
 
 
 def _check_file(folder: Path, name: str, files: Mapping[str, Any], cfg_file: Path) -> None:
     """``folder / name`` is the file config.json records (same SHA-256)."""
-    rel = (folder / name).relative_to(cfg_file.parent).as_posix()
-    rec = files.get(rel)
-    if not isinstance(rec, dict) or not isinstance(rec.get("sha256"), str):
-        raise ValidationError(f"{cfg_file}: files[{rel!r}] with its sha256 is missing")
-    if file_sha256(folder / name) != rec["sha256"]:
+    check_recorded_file(folder, name, files, cfg_file)
+
+
+def _zip_error(zip_path: Path, exc: BaseException) -> ValidationError:
+    return ValidationError(
+        f"{zip_path}: not a readable zip archive ({exc}); the file is truncated or corrupted"
+    )
+
+
+def _members(archive: zipfile.ZipFile, zip_path: Path) -> dict[str, zipfile.ZipInfo]:
+    """model.zip's members by name: only :data:`MODEL_MEMBERS`, each once, ``data`` and
+    ``policy.pth`` present."""
+    infos = archive.infolist()
+    names = [i.filename for i in infos]
+    for member in ("data", "policy.pth"):
+        if member not in names:
+            raise ValidationError(
+                f"{zip_path}: the archive has no {member!r} member (the file is truncated "
+                "or not an SB3 model)"
+            )
+    unknown = sorted({n for n in names if n not in MODEL_MEMBERS})
+    if unknown:
+        shown = ", ".join(ascii(n) for n in unknown[:5]) + (" ..." if len(unknown) > 5 else "")
         raise ValidationError(
-            f"{folder / name}: its SHA-256 differs from the one {cfg_file.name} records: the file "
-            "was changed, truncated or replaced (for example by another checkpoint's)"
+            f"{zip_path}: unexpected member(s) {shown}; an SB3 model.zip holds only "
+            f"{sorted(MODEL_MEMBERS)}"
         )
+    if len(set(names)) != len(names):
+        twice = sorted({n for n in names if names.count(n) > 1})
+        raise ValidationError(f"{zip_path}: member(s) {twice} appear more than once")
+    return {i.filename: i for i in infos}
+
+
+def _read_members(zip_path: Path, limits: Mapping[str, int]) -> dict[str, bytes]:
+    """The members named in ``limits``, each refused past its limit (counted inflating)."""
+    try:
+        with zipfile.ZipFile(zip_path) as archive:
+            infos = _members(archive, zip_path)
+            out = {}
+            for name, limit in limits.items():
+                try:
+                    out[name] = read_member(archive, infos[name], limit, str(zip_path))
+                except ValidationError:
+                    raise
+                except (zipfile.BadZipFile, zlib.error, EOFError) as exc:
+                    raise ValidationError(
+                        f"{zip_path}: member {name!r} is corrupted ({exc}); the file is "
+                        "truncated or corrupted"
+                    ) from None
+                except (NotImplementedError, RuntimeError) as exc:  # a compression or
+                    raise ValidationError(  # encryption SB3 never writes
+                        f"{zip_path}: member {name!r} cannot be read ({exc})"
+                    ) from None
+            return out
+    except ValidationError:
+        raise
+    except (zipfile.BadZipFile, EOFError, OSError, ValueError) as exc:
+        raise _zip_error(zip_path, exc) from None
 
 
 def _zip_data(zip_path: Path, algo: str) -> dict[str, Any]:
-    """The JSON ``data`` member of an SB3 zip, checked for the algorithm, without unpickling."""
-    if not zip_path.is_file():
-        raise ValidationError(f"{zip_path}: file not found")
-    try:
-        with zipfile.ZipFile(zip_path) as archive:
-            names = archive.namelist()
-            for member in ("data", "policy.pth"):
-                if member not in names:
-                    raise ValidationError(
-                        f"{zip_path}: the archive has no {member!r} member (the file is truncated "
-                        "or not an SB3 model)"
-                    )
-            bad = archive.testzip()
-            if bad is not None:
-                raise ValidationError(f"{zip_path}: member {bad!r} is corrupted (CRC mismatch)")
-            raw = archive.read("data")
-    except (zipfile.BadZipFile, EOFError, OSError) as exc:
-        raise ValidationError(
-            f"{zip_path}: not a readable zip archive ({exc}); the file is truncated or corrupted"
-        ) from None
-    try:
-        data = json.loads(raw.decode("utf-8"))
-    except (UnicodeDecodeError, ValueError, RecursionError) as exc:
-        raise ValidationError(f"{zip_path}: its 'data' member is not valid JSON ({exc})") from None
+    """The JSON ``data`` member of an SB3 zip, checked for the algorithm and for its keys
+    (:data:`DATA_KEYS`), read with a size limit and never unpickled."""
+    raw = _read_members(zip_path, {"data": MAX_DATA_BYTES})["data"]
+    data = parse_json(raw, f"{zip_path}: its 'data' member")
     if not isinstance(data, dict):
         raise ValidationError(f"{zip_path}: its 'data' member is not a mapping")
     module, name = POLICY_CLASSES[algo]
@@ -923,15 +1103,22 @@ def _zip_data(zip_path: Path, algo: str) -> dict[str, Any]:
             f"{zip_path}: the policy class is not {module}.{name}, the {algo} policy that "
             f"config.json names{hint}"
         )
-    unknown = sorted(
-        k
+    pickled = sorted(
+        str(k)
         for k, v in data.items()
         if isinstance(v, dict) and ":serialized:" in v and k not in SERIALIZED_KEYS[algo]
     )
+    if pickled:
+        raise ValidationError(
+            f"{zip_path}: 'data' holds pickled entries {pickled} that load_checkpoint does not "
+            "rebuild; refusing to unpickle them (an untrusted file could run code)"
+        )
+    unknown = sorted(str(k) for k in data if k not in DATA_KEYS[algo])
     if unknown:
         raise ValidationError(
-            f"{zip_path}: 'data' holds pickled entries {unknown} that load_checkpoint does not "
-            "rebuild; refusing to unpickle them (an untrusted file could run code)"
+            f"{zip_path}: 'data' holds key(s) {unknown} that an SB3 {algo} model does not "
+            "write; refusing the file (SB3's own loader would act on them, e.g. build an "
+            "'env' by name)"
         )
     return data
 
@@ -941,45 +1128,180 @@ def _space_shape(data: Mapping[str, Any], key: str) -> tuple[int, ...] | None:
     return tuple(shape) if isinstance(shape, list) else None
 
 
-def _custom_objects(
-    algo: str, data: Mapping[str, Any], obs_space: Any, act_space: Any, args: Mapping[str, Any]
-) -> dict[str, Any]:
-    """Replacements for every cloudpickled entry of SB3's ``data`` (see SERIALIZED_KEYS)."""
-    import importlib
-
-    module, name = POLICY_CLASSES[algo]
-    out: dict[str, Any] = {
-        "policy_class": getattr(importlib.import_module(module), name),
-        "observation_space": obs_space,
-        "action_space": act_space,
-        "lr_schedule": None,  # rebuilt from the plain learning_rate by SB3's _setup_model
-        "_last_obs": None,
-        "_last_episode_starts": None,
-        "_last_original_obs": None,
-        "ep_info_buffer": None,
-        "ep_success_buffer": None,
-    }
-    if algo == "ppo":
-        out.update(
-            clip_range=float(args.get("clip_range", 0.2)),
-            clip_range_vf=None,
-            rollout_buffer_class=None,
+def _layers(value: Any, where: str) -> list[int]:
+    if not isinstance(value, list):
+        raise InputTypeError(f"{where} must be a list of layer widths; found {value!r}")
+    if len(value) > MAX_DEPTH:
+        raise ValidationError(
+            f"{where} has {len(value)} hidden layers, more than MAX_DEPTH = {MAX_DEPTH}"
         )
+    return [bounded_int(w, "a layer width", 1, MAX_LAYER_WIDTH, where) for w in value]
+
+
+def _net_arch(algo: str, value: Any, where: str) -> tuple[dict[str, list[int]], Any]:
+    """The hidden layers of the policy (``pi``) and value (``vf``/``qf``) networks, and the
+    ``net_arch`` to build with, from a checkpoint's ``net_arch`` (a list for both, or a
+    mapping)."""
+    vnet = _VALUE_NET[algo]
+    if value is None:
+        value = DEFAULT_NET_ARCH[algo]
+    if isinstance(value, list):
+        layers = _layers(value, f"{where}.net_arch")
+        return {"pi": layers, vnet: layers}, layers
+    if not isinstance(value, dict):
+        raise InputTypeError(
+            f"{where}.net_arch must be a list of widths or a mapping {{'pi': [...], "
+            f"'{vnet}': [...]}}; found {type(value).__name__}"
+        )
+    unknown = sorted(str(k) for k in value if k not in ("pi", vnet))
+    if unknown:
+        raise ValidationError(f"{where}.net_arch: unknown key(s) {unknown} (allowed: pi, {vnet})")
+    arch = {k: _layers(value.get(k, []), f"{where}.net_arch.{k}") for k in ("pi", vnet)}
+    return arch, {k: arch[k] for k in value}
+
+
+def _policy_kwargs(algo: str, value: Any, obs_dim: int, act_dim: int, where: str) -> dict[str, Any]:
+    """The checked ``policy_kwargs``: only :data:`POLICY_KWARGS`, of their kind, the networks
+    within the size limits (counted before anything is built)."""
+    where = f"{where}.policy_kwargs"
+    if value is None:
+        value = {}
+    if not isinstance(value, dict):
+        raise InputTypeError(f"{where} must be a mapping; found {type(value).__name__}")
+    allowed = POLICY_KWARGS[algo]
+    unknown = sorted(str(k) for k in value if k not in allowed)
+    if unknown:
+        raise ValidationError(
+            f"{where}: key(s) {unknown} are not ones load_checkpoint rebuilds (allowed: "
+            f"{sorted(allowed)})"
+        )
+    out: dict[str, Any] = {}
+    for k, v in value.items():
+        kind = allowed[k]
+        if kind == "bool" and not isinstance(v, bool):
+            raise InputTypeError(f"{where}.{k} must be true or false; found {v!r}")
+        if kind == "real" and not (is_number(v) and np.isfinite(v) and abs(v) <= 100):
+            raise ValidationError(f"{where}.{k} must be a number in [-100, 100]; found {v!r}")
+        if kind == "int":
+            bounded_int(v, k, 1, 8, where)
+        out[k] = v
+    arch, out["net_arch"] = _net_arch(algo, value.get("net_arch"), where)
+    if algo == "ppo":
+        count = mlp_parameters([obs_dim, *arch["pi"], act_dim])
+        count += mlp_parameters([obs_dim, *arch["vf"], 1]) + act_dim
     else:
-        out.update(train_freq=(int(args.get("train_freq", 1)), "step"), replay_buffer_class=None)
-    lr = data.get("learning_rate")
-    if not is_number(lr):
-        out["learning_rate"] = float(args.get("learning_rate", 3e-4))
+        count = mlp_parameters([obs_dim, *arch["pi"], 2 * act_dim])
+        critics = 2 * int(out.get("n_critics", 2))  # each critic and its target
+        count += critics * mlp_parameters([obs_dim + act_dim, *arch["qf"], 1])
+    check_parameters(count, where)
     return out
+
+
+def _build_model(
+    zip_path: Path, algo: str, data: Mapping[str, Any], obs_space: Any, act_space: Any
+) -> Any:
+    """An SB3 model of this package's policy class, sized by the checked ``data``, with fresh
+    weights; no buffer is allocated and no optimizer state read (the model acts; it is not set
+    up to train on)."""
+    from stable_baselines3 import PPO, SAC
+    from stable_baselines3.common.policies import ActorCriticPolicy
+    from stable_baselines3.sac.policies import SACPolicy
+
+    where = f"{zip_path}: data"
+    kwargs = _policy_kwargs(
+        algo, data.get("policy_kwargs"), obs_space.shape[0], act_space.shape[0], where
+    )
+    use_sde = data.get("use_sde", False)
+    if not isinstance(use_sde, bool):
+        raise InputTypeError(f"{where}.use_sde must be true or false; found {use_sde!r}")
+    sde_freq = bounded_int(data.get("sde_sample_freq", -1), "sde_sample_freq", -1, 2**31, where)
+    steps = bounded_int(data.get("num_timesteps", 0), "num_timesteps", 0, 2**62, where)
+    seed = data.get("seed")
+    if seed is not None:
+        seed = bounded_int(seed, "seed", 0, 2**32 - 1, where)
+    lr = data.get("learning_rate")
+    lr = float(lr) if is_number(lr) and np.isfinite(lr) and lr > 0 else 3e-4
+    cls, policy_class = {"ppo": (PPO, ActorCriticPolicy), "sac": (SAC, SACPolicy)}[algo]
+    model = cls(policy=policy_class, env=None, device="cpu", _init_setup_model=False)
+    model.observation_space, model.action_space = obs_space, act_space
+    model.n_envs, model.num_timesteps, model.seed = 1, steps, seed
+    model.use_sde, model.sde_sample_freq = use_sde, sde_freq
+    model.learning_rate, model.policy_kwargs = lr, kwargs
+    model._setup_lr_schedule()
+    model.set_random_seed(seed)  # as SB3's loader: the same random streams after a load
+    extra = {"use_sde": use_sde} if algo == "ppo" else {}
+    model.policy = policy_class(obs_space, act_space, model.lr_schedule, **extra, **kwargs)
+    model.policy = model.policy.to(model.device)
+    if algo == "sac":
+        model._create_aliases()
+    return model
+
+
+def _tensor_archive(raw: bytes, zip_path: Path) -> None:
+    """``policy.pth`` is a torch zip whose records are stored, not compressed: whatever torch
+    reads from it is no larger than the bytes already read (no nested zip bomb)."""
+    try:
+        with zipfile.ZipFile(io.BytesIO(raw)) as inner:
+            infos = inner.infolist()
+    except (zipfile.BadZipFile, EOFError, ValueError) as exc:
+        raise ValidationError(
+            f"{zip_path}: policy.pth is not a torch zip archive ({exc})"
+        ) from None
+    if len(infos) > 4096:
+        raise ValidationError(f"{zip_path}: policy.pth holds {len(infos)} records (at most 4096)")
+    packed = [i.filename for i in infos if i.compress_type != zipfile.ZIP_STORED]
+    if packed or sum(i.file_size for i in infos) > len(raw):
+        raise ValidationError(
+            f"{zip_path}: policy.pth holds compressed records {packed[:3]}; torch stores its "
+            "records uncompressed (a nested zip bomb or a foreign file)"
+        )
+
+
+def _policy_state(zip_path: Path, policy: Any) -> dict[str, Any]:
+    """``policy.pth``'s tensors, read with ``torch.load(weights_only=True)`` and checked
+    against the built network (names, shapes, dtypes, then finiteness)."""
+    import torch
+
+    expected = policy.state_dict()
+    nbytes = sum(t.numel() * t.element_size() for t in expected.values())
+    raw = _read_members(zip_path, {"policy.pth": 2 * nbytes + MiB})["policy.pth"]
+    _tensor_archive(raw, zip_path)
+    try:
+        state = torch.load(io.BytesIO(raw), map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises many kinds for a foreign or crafted file
+        raise ValidationError(
+            f"{zip_path}: policy.pth is not a tensor file torch's weights_only loader accepts "
+            f"({type(exc).__name__}: {exc})"
+        ) from None
+    if not isinstance(state, dict):
+        raise ValidationError(f"{zip_path}: policy.pth holds a {type(state).__name__}, not tensors")
+    lost = sorted(set(expected) - set(state))
+    extra = sorted(str(k) for k in set(state) - set(expected))
+    if lost or extra:
+        raise ValidationError(
+            f"{zip_path}: policy.pth does not match the network of its policy_kwargs: missing "
+            f"{lost[:5]}, unexpected {extra[:5]}"
+        )
+    for k, want in expected.items():
+        t = state[k]
+        if not isinstance(t, torch.Tensor) or t.shape != want.shape or t.dtype != want.dtype:
+            got = (tuple(t.shape), t.dtype) if isinstance(t, torch.Tensor) else type(t).__name__
+            raise ValidationError(
+                f"{zip_path}: policy.pth entry {k!r} is {got}; the network needs "
+                f"{(tuple(want.shape), want.dtype)}"
+            )
+    for k, t in state.items():
+        if t.is_floating_point() and not bool(torch.isfinite(t).all()):
+            raise ValidationError(f"{zip_path}: weights {k!r} hold NaN or infinite values")
+    return state
 
 
 def _load_model(
     folder: Path, algo: str, obs_space: Any, act_space: Any, cfg: Mapping[str, Any], cfg_file: Path
 ) -> Any:
-    """One SB3 model, pickle-free, checked against config.json's algorithm, layout and hash."""
-    from stable_baselines3 import PPO, SAC
-
-    zip_path = folder / MODEL_FILE
+    """One SB3 model, without SB3's loader: checked against config.json's algorithm, layout
+    and hash, built from this package's classes, then filled with the checked tensors."""
+    zip_path = checked_file(folder, MODEL_FILE, MAX_ARCHIVE_BYTES)
     data = _zip_data(zip_path, algo)
     for key, space in (("observation_space", obs_space), ("action_space", act_space)):
         shape = _space_shape(data, key)
@@ -989,16 +1311,11 @@ def _load_model(
                 f"{cfg_file.name} has {space.shape} (wrong env layout)"
             )
     _check_file(folder, MODEL_FILE, cfg["files"], cfg_file)
-    cls = {"ppo": PPO, "sac": SAC}[algo]
-    custom = _custom_objects(algo, data, obs_space, act_space, cfg.get("args", {}))
-    try:
-        model = cls.load(zip_path, device="cpu", custom_objects=custom, print_system_info=False)
-    except Exception as exc:  # SB3/torch raise many kinds; name the file and the cause
-        raise ValidationError(f"{zip_path}: SB3 could not load the model ({exc!r})") from None
-    for pname, tensor in model.policy.state_dict().items():
-        t = tensor.detach().cpu().numpy()
-        if t.dtype.kind == "f" and not np.isfinite(t).all():
-            raise ValidationError(f"{zip_path}: weights {pname!r} hold NaN or infinite values")
+    model = _build_model(zip_path, algo, data, obs_space, act_space)
+    check_parameters(sum(p.numel() for p in model.policy.parameters()), f"{zip_path}: data")
+    model.policy.load_state_dict(_policy_state(zip_path, model.policy), strict=True)
+    if model.use_sde:
+        model.policy.reset_noise()  # as SB3's loader
     return model
 
 
@@ -1008,6 +1325,8 @@ def _load_normalizer(
     """The part's normalizer, present exactly when config.json says ``normalize``."""
     path = folder / NORMALIZER_FILE
     legacy = folder / LEGACY_NORMALIZER_FILE
+    inside(folder, NORMALIZER_FILE)
+    inside(folder, LEGACY_NORMALIZER_FILE)
     if not path.is_file():
         if legacy.is_file():
             raise ValidationError(
@@ -1048,16 +1367,22 @@ def _config(path: Path) -> tuple[dict[str, Any], Path]:
     cfg_file = path / "config.json"
     if not cfg_file.is_file():
         raise ValidationError(f"load_checkpoint: {cfg_file} not found (not a checkpoint folder)")
+    inside(path, "config.json")
     cfg = _read_json(cfg_file)
     if not isinstance(cfg, dict):
         raise ValidationError(f"{cfg_file}: not a mapping")
     for key in ("algo", "env", "action_scale", "normalize"):
         if key not in cfg:
             raise ValidationError(f"{cfg_file}: missing key {key!r}")
-    if cfg["algo"] not in ALGOS:
+    if not isinstance(cfg["algo"], str) or cfg["algo"] not in ALGOS:
         raise ValidationError(f"{cfg_file}: algo {cfg['algo']!r} not one of {ALGOS}")
     if cfg.get("mode", "shared") not in ("shared", "independent"):
         raise ValidationError(f"{cfg_file}: mode {cfg.get('mode')!r} not 'shared'/'independent'")
+    if not isinstance(cfg.get("args", {}), dict):
+        raise ValidationError(
+            f"{cfg_file}: args must be a mapping of the training arguments; found "
+            f"{type(cfg['args']).__name__}"
+        )
     if not isinstance(cfg["env"], dict):
         raise ValidationError(f"{cfg_file}: env must be a mapping of parallel_env arguments")
     if not isinstance(cfg["normalize"], bool):
@@ -1070,6 +1395,8 @@ def _config(path: Path) -> tuple[dict[str, Any], Path]:
         )
     if not isinstance(cfg["files"], dict):
         raise ValidationError(f"{cfg_file}: files must be a mapping name -> {{sha256}}")
+    if not isinstance(cfg["args"].get("residual", False) if "args" in cfg else False, bool):
+        raise ValidationError(f"{cfg_file}: args.residual must be true or false")
     check_positive_scalar(cfg["action_scale"], "action_scale", str(cfg_file))
     return cfg, cfg_file
 
@@ -1086,8 +1413,9 @@ def load_checkpoint(
         ``normalizer.json``; for ``mode="independent"``, one model/normalizer pair per agent
         in a sub-folder named after the agent.
     env : PositiveConsensusEnv, optional
-        The env to act in (default: one built from the checkpoint's env config). Its layout must
-        match the one trained on.
+        The env to act in (default: one built from the checkpoint's env config, whose scenario
+        must be the one recorded at training, see Notes). Its layout must match the one
+        trained on; its scenario is the caller's choice (a perturbed plant, say).
 
     Raises
     ------
@@ -1101,30 +1429,46 @@ def load_checkpoint(
         infinite weights; a checkpoint without checksums (written before them: see
         :func:`convert_checkpoint`); a residual checkpoint (``train.ppo --residual``), whose
         model is only a correction to the reference controller: load it with
-        :func:`posc_env.rl.residual.load_residual`.
+        :func:`posc_env.rl.residual.load_residual`. And for every hostile input: an unexpected
+        archive member or ``data`` key, a member that inflates past its limit, networks past
+        the size limits, an agent name that is no valid name, a file that leaves the folder,
+        a scenario other than the recorded one.
 
     Notes
     -----
-    **Trust boundary.** Nothing this function reads is unpickled by Python's ``pickle``:
+    **Trust boundary.** Loading never unpickles, imports or evaluates anything the folder
+    names, and never adds the folder to ``sys.path``:
 
-    - ``config.json`` and ``normalizer.json`` are JSON.
-    - SB3's ``model.zip`` keeps most of its ``data`` member as JSON, but entries it cannot
-      write as JSON (the policy class, the spaces, schedules, buffers) are base64
-      ``cloudpickle`` blobs, which ``PPO.load`` would unpickle (arbitrary code; see SB3 issue
-      DLR-RM/stable-baselines3#2281). Here the ``data`` member is read first as plain JSON: its
-      policy class must be the one of ``config.json``'s algorithm, its spaces must have the
-      recorded shapes, and every pickled entry must be one of :data:`SERIALIZED_KEYS`, which
-      are then *all* passed to SB3 as ``custom_objects`` (objects built here from the config),
-      so SB3 skips unpickling them (``json_to_data`` replaces a key found in
-      ``custom_objects`` before looking at it). An unknown pickled entry is refused.
-    - The tensors (``policy.pth`` ...) are read by SB3 with ``torch.load(...,
-      weights_only=True)``, torch's restricted unpickler that rebuilds only tensors and plain
-      containers and refuses any other global.
+    - ``config.json`` and ``normalizer.json`` are JSON, read with a size limit, duplicate keys
+      refused.
+    - ``model.zip`` is read here with :mod:`zipfile`, not by SB3's ``PPO.load``/``SAC.load``
+      (which hands a ``data["env"]`` string to ``gymnasium.make``, hence to
+      ``importlib``, and unpickles the cloudpickled entries). Only the members SB3 writes
+      (:data:`MODEL_MEMBERS`) may be present; ``data`` and ``policy.pth`` are the only ones
+      read, each with a limit counted while inflating. ``data`` must hold only keys SB3
+      writes (:data:`DATA_KEYS`); its policy class must be the one of ``config.json``'s
+      algorithm (by its plain-text name), its spaces must have the recorded shapes, and the
+      few values used (:data:`DATA_KEYS_USED`) are checked, the network sizes against
+      :data:`~posc_env.rl.checkpoint.MAX_LAYER_WIDTH`, ``MAX_DEPTH`` and ``MAX_PARAMETERS``
+      before anything is built. No pickled entry is unpickled; an unknown one is refused.
+    - The model is built from this package's own classes (``PPO``/``SAC`` with
+      ``ActorCriticPolicy``/``SACPolicy``) and the checked sizes, then ``policy.pth`` is read
+      with ``torch.load(..., weights_only=True)`` (torch's restricted unpickler, tensors and
+      plain containers only; its records must be stored, not compressed), and every tensor
+      is checked for name, shape, dtype and finiteness before it is loaded. The model acts;
+      it holds no buffers or optimizer state to train on.
+    - ``seed`` of ``data`` seeds the random generators as SB3's loader does.
 
     What remains trusted is torch's ``weights_only`` loader and the zip/JSON parsers. The
     SHA-256 records of ``config.json`` detect accidental or mismatched files, not an attacker
-    (who can rewrite ``config.json`` too). ``print_system_info`` is off, so nothing from the
-    file is printed.
+    (who can rewrite ``config.json`` too).
+
+    **Scenario.** When ``env`` is not given, the env is built from ``config.json``'s ``env``,
+    whose scenario may be a file path relative to the working directory. Its canonical form
+    must hash to the ``scenario`` record of ``config.json``
+    (:func:`posc_env.rl.checkpoint.scenario_record`); otherwise the load is refused, naming
+    the fields or agent matrices that differ. A checkpoint without the record (written
+    before it) loads with a ``UserWarning``.
     """
     path = Path(path)
     cfg, cfg_file = _config(path)
@@ -1146,12 +1490,7 @@ def _load_policy(
     adds to the reference)."""
     algo = cfg["algo"]
     if env is None:
-        from posc_env import parallel_env
-
-        try:
-            env = parallel_env(**cfg["env"])
-        except (ValidationError, TypeError) as exc:
-            raise ValidationError(f"{cfg_file}: env: {exc}") from None
+        env = env_from_config(cfg, cfg_file)
     env = _check_env(env, "load_checkpoint")
     scale = float(cfg["action_scale"])
     box = gymnasium.spaces.Box
@@ -1170,10 +1509,11 @@ def _load_policy(
         )
     learners = {}
     for a in env.possible_agents:
+        folder = agent_folder(path, a, str(cfg_file))
         _check_layout(cfg["layout"][a], layout_record(env, a), f"{cfg_file}: layout[{a!r}]")
         m = int(env.action_space(a).shape[0])
         model = _load_model(
-            path / a,
+            folder,
             algo,
             env.observation_space(a),
             box(-1.0, 1.0, (m,), np.float32),
@@ -1181,7 +1521,7 @@ def _load_policy(
             cfg_file,
         )
         obs_dim = int(env.observation_space(a).shape[0])
-        norm = _load_normalizer(path / a, cfg["normalize"], obs_dim, cfg, cfg_file)
+        norm = _load_normalizer(folder, cfg["normalize"], obs_dim, cfg, cfg_file)
         learners[a] = SingleAgentPolicy(model, scale, norm)
     return IndependentPolicy(learners)
 
@@ -1191,9 +1531,10 @@ def convert_checkpoint(path: str | Path) -> Path:
 
     Reads each ``vecnormalize.pkl`` (a pickle: **only for checkpoints you trust**), writes its
     statistics to ``normalizer.json``, removes the pickle, and records in ``config.json`` the
-    SHA-256 of every part (``files``) and the layout trained on (``layout``, from the
-    checkpoint's env config). The models are not touched, so the policy's actions are
-    unchanged. Only the folder named by ``path`` is written.
+    SHA-256 of every part (``files``), the layout trained on (``layout``, from the
+    checkpoint's env config) and its scenario (``scenario``). The models are not touched, so
+    the policy's actions are unchanged. Only the folder named by ``path`` is written, each
+    file atomically.
 
     Returns
     -------
@@ -1207,7 +1548,9 @@ def convert_checkpoint(path: str | Path) -> Path:
     cfg = _read_json(cfg_file)
     env = parallel_env(**cfg["env"])
     mode = cfg.get("mode", "shared")
-    parts = [(path, None)] if mode == "shared" else [(path / a, a) for a in env.possible_agents]
+    parts = [(path, None)]
+    if mode != "shared":
+        parts = [(agent_folder(path, a, str(cfg_file)), a) for a in env.possible_agents]
     files: dict[str, Any] = {}
     layout: dict[str, Any] = {}
     for folder, agent in parts:
@@ -1226,5 +1569,5 @@ def convert_checkpoint(path: str | Path) -> Path:
             layout[agent] = layout_record(env, agent)
     cfg["files"] = files
     cfg["layout"] = layout
-    cfg_file.write_text(json.dumps(cfg, indent=2) + "\n", encoding="utf-8")
+    save_config(path, cfg)
     return cfg_file

@@ -45,7 +45,7 @@ from typing import Any
 
 import numpy as np
 
-from posc_env.errors import ValidationError
+from posc_env.errors import InputTypeError, ValidationError
 
 try:
     import torch
@@ -55,7 +55,50 @@ try:
 except ImportError as exc:  # pragma: no cover - exercised without the extra only
     raise ImportError("posc_env.rl.torchrl needs TorchRL: pip install 'posc_env[marl]'") from exc
 
-__all__ = ["PoscTorchRLEnv", "group_map"]
+__all__ = ["PoscTorchRLEnv", "check_device", "group_map"]
+
+
+def check_device(device: Any, where: str = "device") -> torch.device | None:
+    """``device`` as a ``torch.device`` that can hold tensors here (None stays None: the CPU).
+
+    Raises
+    ------
+    InputTypeError
+        Neither None, a string nor a ``torch.device``.
+    ValidationError
+        Not a torch device name; ``"meta"`` (its tensors hold no data, so the env would fail
+        at its first reset); a CUDA device when CUDA is unavailable or the index is past the
+        devices present; any other device torch cannot allocate on here (``"xpu"`` on a build
+        without XPU, ``"mps"`` off Apple silicon, ...).
+    """
+    if device is None:
+        return None
+    if not isinstance(device, (str, torch.device)):
+        raise InputTypeError(
+            f"{where} must be a string or a torch.device; found {type(device).__name__}"
+        )
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, ValueError, TypeError) as exc:
+        raise ValidationError(f"{where}={device!r} is not a torch device: {exc}") from None
+    if dev.type == "meta":
+        raise ValidationError(
+            f"{where}={device!r}: meta tensors hold no data; use 'cpu' or an available 'cuda'"
+        )
+    if dev.type == "cuda":
+        count = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        if count == 0:
+            raise ValidationError(f"{where}={device!r}: torch.cuda.is_available() is False here")
+        if dev.index is not None and dev.index >= count:
+            raise ValidationError(f"{where}={device!r}: this machine has {count} CUDA device(s)")
+    elif dev.type != "cpu":
+        try:
+            torch.empty(1, device=dev)
+        except Exception as exc:  # torch raises AssertionError, RuntimeError, ImportError...
+            text = str(exc).strip()
+            reason = text.splitlines()[0][:160] if text else type(exc).__name__
+            raise ValidationError(f"{where}={device!r} is not usable here: {reason}") from None
+    return dev
 
 
 def _unwrap(env: Any) -> Any:
@@ -132,6 +175,7 @@ class PoscTorchRLEnv(EnvBase):
     ) -> None:
         from posc_env.envs.vector import vector_env
 
+        device = check_device(device, "PoscTorchRLEnv: device")
         # "full" infos carry the true states, of which "state" is made (the TorchRL keys are the
         # same for any ``infos``).
         on = {"backend": "torch", "device": device or "cpu"} if backend == "torch" else {}
