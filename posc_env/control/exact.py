@@ -45,7 +45,7 @@ import numpy as np
 from posc_env.validation import Array
 
 #: Relative enlargements tried for a candidate bound before a check gives up.
-_STEPS = (1e-12, 1e-10, 1e-8, 1e-6)
+_STEPS = (0.0, 1e-12, 1e-10, 1e-8, 1e-6)
 
 
 def rational(a: Any) -> np.ndarray:
@@ -182,6 +182,8 @@ def steady_gain_upper(M: Any, N: Any, C: Any, discrete: bool = True) -> float | 
     else:
         return None
     Y = Cr @ Zr  # (l, q), >= 0
+    if min(Y.shape) == 1:  # a vector: its 2-norm squared is a rational sum, exactly
+        return round_up(_sqrt_up(sum((y * y for y in Y.ravel()), Fraction(0))))
     YtY = Y.T @ Y
     s2 = float(np.linalg.norm(np.asarray(Y, dtype=float), 2)) ** 2
     for step in _STEPS:
@@ -194,6 +196,6 @@ def steady_gain_upper(M: Any, N: Any, C: Any, discrete: bool = True) -> float | 
 def _sqrt_up(t: Fraction) -> Fraction:
     """A rational ``>= sqrt(t)``."""
     r = Fraction(math.sqrt(float(t)))
-    while r * r < t:
+    while r * r < t:  # at most a step or two: math.sqrt is correctly rounded
         r = Fraction(math.nextafter(float(r), math.inf))
     return r
