@@ -36,18 +36,24 @@ seeds first and then episodes within each drawn seed, so seed-to-seed spread wid
 The RL checkpoints are ``checkpoints/<algo>_s<seed>`` as shipped; ``--retrain`` and ``--quick``
 train them afresh by running ``python -m train.ppo`` / ``train.sac`` (from the repository root),
 into ``<out>/checkpoints`` and a temporary folder respectively.
+
+Every option is checked before anything runs (one line, exit status 2), ``--out`` included: a
+folder that cannot be written is refused before the run, not after it. Every file is written
+atomically (a kill or a full disk leaves the previous file, never a truncated one). The training
+runs are child process groups that end with this process (:class:`posc_env.cli.Children`):
+SIGINT (``interrupted``, exit 130), SIGTERM (``terminated``, exit 143) and this process's death
+end them, and the temporary folder of ``--quick`` is removed.
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import datetime
 import json
 import math
 import os
-import subprocess
 import sys
-import tempfile
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -60,6 +66,7 @@ from posc_env import cli
 from posc_env.envs import configs
 from posc_env.errors import ValidationError
 from posc_env.evaluation import metrics
+from posc_env.files import atomic_write, atomic_write_text, inside
 from posc_env.policies import CONSENSUS_GAIN, ConsensusPolicy, ZeroPolicy
 
 PROG = "python -m baselines.compare"
@@ -115,6 +122,18 @@ class Args:
     blas_threads: str = "1"
     """BLAS threads of numpy/scipy ('default': the libraries' choice; set by re-running the
     command with OPENBLAS_NUM_THREADS, OMP_NUM_THREADS and MKL_NUM_THREADS)"""
+
+
+#: The argparse type of each option (:mod:`posc_env.cli`'s types).
+CHECKS = {
+    "episodes": cli.positive_int,
+    "robust_episodes": cli.positive_int,
+    "train_seeds": cli.integer(1, 100),
+    "eval_seed": cli.seed,
+    "bootstrap": cli.positive_int,
+    "ci_seed": cli.seed,
+    "blas_threads": cli.blas_threads,
+}
 
 
 def env_config(scenario: str = "paper") -> dict[str, Any]:
@@ -378,22 +397,31 @@ def all_entries(
 
 
 def train_all(
-    root: Path, seeds: int, quick: bool, progress: bool, scenario: str = "paper"
+    root: Path,
+    seeds: int,
+    quick: bool,
+    progress: bool,
+    scenario: str = "paper",
+    kids: cli.Children | None = None,
 ) -> dict[str, float]:
     """Train ``seeds`` seeds of every :data:`LEARNERS` entry into ``root`` (one at a time) by
     running its script (``python -m train.ppo`` ...) from the repository root; wall time per
-    run."""
+    run. Each run is a child process group of ``kids`` (a :class:`posc_env.cli.Children` of its
+    own by default), so it ends with this process."""
+    if kids is None:
+        with cli.Children() as own:
+            return train_all(root, seeds, quick, progress, scenario, own)
     walls = {}
     for learner in LEARNERS:
         for s in range(seeds):
-            folder = (root / f"{learner.key}_s{s}").resolve()
+            folder = inside(root, f"{learner.key}_s{s}")
             cmd = [sys.executable, "-m", learner.script, "--seed", str(s), *learner.args]
             spec = scenario if scenario == "paper" else str(Path(scenario).resolve())
             cmd += ["--save-dir", str(folder), "--scenario", spec]
             cmd += ["--progress-bar", str(progress and not quick).lower()]
             if quick:
                 cmd += [*learner.quick, "--tensorboard", "false"]
-            done = subprocess.run(cmd, cwd=REPO, capture_output=quick, text=True, check=False)
+            done = kids.run(cmd, cwd=REPO, capture=quick)
             if done.returncode != 0:
                 tail = (done.stderr or "").strip().splitlines()[-1:] if quick else []
                 raise ValidationError(
@@ -676,7 +704,7 @@ def write_csv(rows: list[dict], path: Path) -> None:
     keys = list(CSV_KEYS) + (["rel"] if any("rel" in r for r in rows) else [])
     for k, _, _, stat in COLUMNS + L2_COLUMNS + MEDIAN_COLUMNS:
         keys += [k, k + "_lo", k + "_hi"] if stat == "mean" else [k]
-    with path.open("w", newline="") as f:
+    with atomic_write(path, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=keys, extrasaction="ignore")
         w.writeheader()
         for r in rows:
@@ -713,11 +741,12 @@ def plot_learning_curves(
             f = ckpt_root / f"{learner.key}_s{s}" / "progress.csv"
             if not f.is_file():
                 continue
-            data = [
-                (float(r["time/total_timesteps"]), float(r["rollout/ep_rew_mean"]))
-                for r in csv.DictReader(f.open())
-                if r.get("rollout/ep_rew_mean")
-            ]
+            with f.open(newline="") as lines:
+                data = [
+                    (float(r["time/total_timesteps"]), float(r["rollout/ep_rew_mean"]))
+                    for r in csv.DictReader(lines)
+                    if r.get("rollout/ep_rew_mean")
+                ]
             if data:
                 x, y = zip(*data, strict=True)
                 ax.plot(x, y, lw=1.2, label=f"seed {s}")
@@ -732,7 +761,7 @@ def plot_learning_curves(
         ax.legend(fontsize=8)
     axes[0].set_ylabel("rollout/ep_rew_mean")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    cli.save_figure(fig, path, dpi=110)
     plt.close(fig)
 
 
@@ -773,7 +802,7 @@ def plot_trajectories(entries: list[Entry], seed: int, path: Path, env: dict[str
         fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 10), fontsize=9)
     fig.suptitle(f"y_i(t) against y0(t), d = 0, episode seed {seed}", fontsize=11)
     fig.tight_layout(rect=(0, 0.05, 1, 1))
-    fig.savefig(path, dpi=100)
+    cli.save_figure(fig, path, dpi=100)
     plt.close(fig)
 
 
@@ -804,18 +833,19 @@ def run(args: Args) -> dict[str, Any]:
     env = configs.resolve(env_cfg)
     nominal = bench_env("none", env)
     out = Path(args.out)
-    tmp = None
     ckpt_root = checkpoint_root(args, out)
     train_walls: dict[str, float] = {}
-    if args.quick and not args.checkpoints:
-        tmp = tempfile.TemporaryDirectory(prefix="posc_quick_")
-        ckpt_root = Path(tmp.name)
-    try:
-        if (args.quick and not args.checkpoints) or args.retrain:
+    temporary = bool(args.quick and not args.checkpoints)
+    training = temporary or args.retrain
+    prefix = "posc_quick_" if temporary else None
+    with cli.Children(temp_prefix=prefix) if training else contextlib.nullcontext() as kids:
+        if temporary:
+            ckpt_root = kids.folder
+        if training:
             names = ", ".join(learner.name for learner in LEARNERS)
             print(f"training {args.train_seeds} seeds of {names} into {ckpt_root}")
             train_walls = train_all(
-                ckpt_root, args.train_seeds, args.quick, args.progress_bar, args.scenario
+                ckpt_root, args.train_seeds, args.quick, args.progress_bar, args.scenario, kids
             )
         else:
             keys = ",".join(learner.key for learner in LEARNERS)
@@ -846,9 +876,9 @@ def run(args: Args) -> dict[str, Any]:
         if args.plots:
             n_agents = len(nominal.possible_agents)
             plot_learning_curves(
-                ckpt_root, args.train_seeds, rows, out / "learning_curves.png", n_agents
+                ckpt_root, args.train_seeds, rows, inside(out, "learning_curves.png"), n_agents
             )
-            plot_trajectories(entries, args.eval_seed, out / "trajectories.png", env)
+            plot_trajectories(entries, args.eval_seed, inside(out, "trajectories.png"), env)
         checkpoints = {}
         for learner in LEARNERS:
             for s in range(args.train_seeds):
@@ -858,11 +888,8 @@ def run(args: Args) -> dict[str, Any]:
                     k: cfg.get(k)
                     for k in ("command", "git", "total_timesteps", "wall_time_s", "fps")
                 }
-    finally:
-        if tmp is not None:
-            tmp.cleanup()
     tables = markdown_tables(rows, gamma)
-    write_csv(rows + [r for rr in robust_rows.values() for r in rr], out / "benchmark.csv")
+    write_csv(rows + [r for rr in robust_rows.values() for r in rr], inside(out, "benchmark.csv"))
     md = [
         "# posc_env benchmark",
         "",
@@ -922,9 +949,9 @@ def run(args: Args) -> dict[str, Any]:
         robustness_md(robust_rows, gamma),
     ]
     md += [f"Note: {n}" for n in notes]
-    (out / "benchmark.md").write_text("\n".join(md) + "\n")
+    atomic_write_text(inside(out, "benchmark.md"), "\n".join(md) + "\n")
     recorded = {k: v for k, v in asdict(args).items() if k not in MACHINE_ARGS}
-    if tmp is None:
+    if not temporary:
         recorded["checkpoints"] = str(ckpt_root)
     result = {
         "args": recorded,
@@ -941,7 +968,7 @@ def run(args: Args) -> dict[str, Any]:
         "checkpoints": checkpoints,
         "notes": notes,
     }
-    (out / "benchmark.json").write_text(json.dumps(result, indent=1) + "\n")
+    atomic_write_text(inside(out, "benchmark.json"), json.dumps(result, indent=1) + "\n")
     wall = time.perf_counter() - t0
     timing = {
         "command": " ".join([PROG, *sys.argv[1:]]) if __name__ == "__main__" else None,
@@ -955,7 +982,7 @@ def run(args: Args) -> dict[str, Any]:
         "cpu_count": os.cpu_count(),
         "blas_threads": os.environ.get("OPENBLAS_NUM_THREADS"),
     }
-    (out / "timing.json").write_text(json.dumps(timing, indent=1) + "\n")
+    atomic_write_text(inside(out, "timing.json"), json.dumps(timing, indent=1) + "\n")
     result["timing"] = timing
     print(tables)
     print(
@@ -973,7 +1000,7 @@ MACHINE_ARGS = ("out", "progress_bar", "blas_threads", "checkpoints")
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     """``python -m baselines.compare``; returns the report (the JSON plus ``timing``)."""
     argv = sys.argv[1:] if argv is None else argv
-    args = cli.parse_args(Args, argv, __doc__.split("\n")[0], prog=PROG)
+    args = cli.parse_args(Args, argv, __doc__.split("\n")[0], prog=PROG, checks=CHECKS)
     if args.suite:
         from baselines import suite
 
@@ -987,12 +1014,19 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             args.bootstrap = 200
     if not args.out:
         args.out = DEFAULT_OUT[args.quick]
-    from posc_env.validation import check_integer
-
-    for name in ("episodes", "robust_episodes", "train_seeds", "bootstrap"):
-        check_integer(getattr(args, name), name.replace("_", "-"), minimum=1)
+    check_outputs(args)
     args.robust_episodes = min(args.robust_episodes, args.episodes)
     return run(args)
+
+
+def check_outputs(args: Args) -> None:
+    """Before the run: ``--out`` can be written (``--retrain``'s checkpoints go there too),
+    ``--checkpoints`` is a folder, ``--scenario`` loads (for the suite and the benchmark
+    alike)."""
+    cli.check_writable(args.out, "--out")
+    if args.checkpoints and not Path(args.checkpoints).is_dir():
+        raise ValidationError(f"--checkpoints {args.checkpoints} is not a folder")
+    configs.resolve(env_config(args.scenario))
 
 
 if __name__ == "__main__":

@@ -33,10 +33,12 @@ from typing import Any
 import numpy as np
 
 from baselines import compare
+from posc_env import cli
 from posc_env.envs import configs
 from posc_env.errors import DesignError, ValidationError
 from posc_env.evaluation import metrics
 from posc_env.evaluation import suite as S
+from posc_env.files import atomic_write, atomic_write_text, inside
 
 #: Where the outputs go unless ``--out`` says otherwise (``runs/`` is not tracked by git).
 DEFAULT_OUT = {False: "runs/suite", True: "runs/suite-quick"}
@@ -358,7 +360,7 @@ CSV_KEYS = [
 
 
 def write_csv(rows: list[dict[str, Any]], path: Path) -> None:
-    with path.open("w", newline="") as f:
+    with atomic_write(path, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=CSV_KEYS, extrasaction="ignore")
         w.writeheader()
         for r in rows:
@@ -390,7 +392,7 @@ def plot_profiles(
         ax.axvline(1.0, color="k", lw=0.8, ls=":")
         ax.legend(fontsize=7, loc="lower left")
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    cli.save_figure(fig, path, dpi=100)
     plt.close(fig)
 
 
@@ -469,10 +471,10 @@ def run(args: Any, quick: bool) -> dict[str, Any]:
     agg = aggregate_rows(entries, results, reps, args.ci_seed)
     out.mkdir(parents=True, exist_ok=True)
     if args.plots:
-        plot_profiles(entries, results, out / "performance_profiles.png", reps, args.ci_seed)
+        plot_profiles(entries, results, inside(out, "performance_profiles.png"), reps, args.ci_seed)
     md = markdown(args, entries, rows, agg, episodes, reps)
-    (out / "suite.md").write_text(md + "".join(f"\nNote: {n}\n" for n in notes))
-    write_csv(rows, out / "suite.csv")
+    atomic_write_text(inside(out, "suite.md"), md + "".join(f"\nNote: {n}\n" for n in notes))
+    write_csv(rows, inside(out, "suite.csv"))
     recorded = {k: v for k, v in asdict(args).items() if k not in compare.MACHINE_ARGS}
     report = {
         "suite": S.SUITE,
@@ -494,7 +496,7 @@ def run(args: Any, quick: bool) -> dict[str, Any]:
         "episodes": {n: r["episodes"] for n, r in results.items()},
         "notes": notes,
     }
-    (out / "suite.json").write_text(json.dumps(report, indent=1) + "\n")
+    atomic_write_text(inside(out, "suite.json"), json.dumps(report, indent=1) + "\n")
     wall = time.perf_counter() - t0
     timing = {
         "started": started,
@@ -503,7 +505,7 @@ def run(args: Any, quick: bool) -> dict[str, Any]:
         "loadavg_start": compare._load(),
         "cpu_count": os.cpu_count(),
     }
-    (out / "suite_timing.json").write_text(json.dumps(timing, indent=1) + "\n")
+    atomic_write_text(inside(out, "suite_timing.json"), json.dumps(timing, indent=1) + "\n")
     report["timing"] = timing
     print(aggregate_table(agg))
     print(f"wrote {out}/suite.md, .csv, .json and performance_profiles.png in {wall:.0f} s")
@@ -511,24 +513,19 @@ def run(args: Any, quick: bool) -> dict[str, Any]:
 
 
 def main(args: Any, argv: list[str]) -> dict[str, Any]:
-    """``python -m baselines.compare --suite [--quick]``: ``args`` as compare parsed them."""
-    from posc_env import cli
-    from posc_env.validation import check_integer
-
+    """``python -m baselines.compare --suite [--quick]``: ``args`` as compare parsed (and
+    checked) them."""
     quick = bool(args.quick)
     if not cli.given(argv, "episodes"):
         args.episodes = 0  # each task's own count
-    else:
-        check_integer(args.episodes, "episodes", minimum=1)
     if quick and not cli.given(argv, "bootstrap"):
         args.bootstrap = 200
     if not args.out:
         args.out = DEFAULT_OUT[quick]
-    for name in ("train_seeds", "bootstrap"):
-        check_integer(getattr(args, name), name.replace("_", "-"), minimum=1)
     if args.retrain:
         raise ValidationError(
             "--suite evaluates the shipped (or --checkpoints) checkpoints; "
             "train them first with --retrain without --suite"
         )
+    compare.check_outputs(args)
     return run(args, quick)

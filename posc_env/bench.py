@@ -44,11 +44,15 @@ itself with ``OPENBLAS_NUM_THREADS``): the products are small, and on a 2-core s
 BLAS threads made N = 100 up to 9x slower. Progress goes to stderr, the table to stdout,
 everything to the JSON file (with the machine, library versions and the load average, which
 matters on a shared machine).
+
+Every option is checked before the run (one line, exit status 2): ``--repeats`` is a positive
+count, ``--out`` a file that can be written (refused before the run, not after it), ``--markdown``
+a JSON report of this script. The report is written atomically; SIGINT prints one line
+(``interrupted``, exit 130).
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import platform
@@ -64,12 +68,18 @@ from typing import Any
 import numpy as np
 
 import posc_env
+from posc_env import cli
 from posc_env.envs.vector import vector_env
+from posc_env.errors import ValidationError
+from posc_env.files import atomic_write_text
 from posc_env.policies.batched_reference import BatchedReferencePolicy
 from posc_env.scenarios import paper
 from posc_env.scenarios import random as random_scenario
 
 POOL = 256
+PROG = "python -m posc_env.bench"
+#: Largest report ``--markdown`` reads (the full report is some tens of kB).
+MARKDOWN_MAX_BYTES = 16 * 2**20
 
 
 def _log(msg: str) -> None:
@@ -736,11 +746,14 @@ def bench_integrations(budget: float, repeats: int, quick: bool) -> list[dict[st
     else:
         runners = "1,2" if (os.cpu_count() or 1) < 4 or quick else "1,2,4"
         _log(f"integrations: RLlib env runners {runners} ({python})")
-        res = subprocess.run(
-            [python, "-m", "train.rllib", "--measure-sampling", runners, "--max-cycles", "250",
-             "--measure-steps", "200" if quick else "2000", "--train-batch-size", "2000"],
-            capture_output=True, text=True, timeout=900,
-        )  # fmt: skip
+        steps = "200" if quick else "2000"
+        cmd = [python, "-m", "train.rllib", "--measure-sampling", runners, "--max-cycles", "250",
+               "--measure-steps", steps, "--train-batch-size", "2000"]  # fmt: skip
+        try:
+            with cli.Children() as kids:  # Ray's processes end with this one
+                res = kids.run(cmd, capture=True, timeout=900)
+        except subprocess.TimeoutExpired:
+            res = subprocess.CompletedProcess(cmd, -1, "", "timed out after 900 s")
         lines = [ln for ln in res.stdout.splitlines() if ln.startswith("{")]
         for ln in lines:
             m = json.loads(ln)
@@ -835,10 +848,39 @@ def _machine() -> dict[str, Any]:
     }
 
 
+def read_report(path: str) -> dict[str, Any]:
+    """A report this script wrote (``--markdown``): a regular JSON file of at most
+    :data:`MARKDOWN_MAX_BYTES` with a ``"results"`` list; else :class:`ValidationError`."""
+    file = Path(path)
+    if not file.is_file():
+        why = "does not exist" if not file.exists() else "is not a regular file"
+        raise ValidationError(f"--markdown {path} {why}")
+    with file.open("rb") as f:
+        data = f.read(MARKDOWN_MAX_BYTES + 1)
+    if len(data) > MARKDOWN_MAX_BYTES:
+        raise ValidationError(f"--markdown {path} is larger than {MARKDOWN_MAX_BYTES} bytes")
+    try:
+        report = json.loads(data.decode("utf-8"))
+    except (UnicodeDecodeError, ValueError) as exc:
+        raise ValidationError(f"--markdown {path} is not a JSON file: {exc}") from None
+    if not isinstance(report, dict) or not isinstance(report.get("results"), list):
+        raise ValidationError(f"--markdown {path} is not a report of {PROG} (no 'results' list)")
+    return report
+
+
+def out_path(args: Any) -> Path:
+    """``--out``, else the default report file of the run's kind."""
+    if args.out:
+        return Path(args.out)
+    if args.backend == "torch":
+        name = f"torch-{args.device.replace(':', '')}"
+        return Path(f"runs/bench/{name}{'-quick' if args.quick else ''}.json")
+    return Path(f"runs/bench/{'quick' if args.quick else 'bench'}.json")
+
+
 def main(argv: list[str] | None = None) -> dict[str, Any]:
-    parser = argparse.ArgumentParser(
-        prog="python -m posc_env.bench", description=__doc__.split("\n")[0]
-    )
+    """``python -m posc_env.bench``; returns the report."""
+    parser = cli.ArgumentParser(prog=PROG, description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="a fast smoke run (tiny sizes)")
     parser.add_argument(
         "--out",
@@ -847,7 +889,10 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "--quick; the README's table is results/bench.json)",
     )
     parser.add_argument(
-        "--repeats", type=int, default=None, help="timed repeats (default 5; 1 with --quick)"
+        "--repeats",
+        type=cli.positive_int,
+        default=None,
+        help="timed repeats (default 5; 1 with --quick)",
     )
     parser.add_argument("--no-ppo", action="store_true", help="skip the PPO comparison")
     parser.add_argument(
@@ -863,6 +908,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     )
     parser.add_argument(
         "--blas-threads",
+        type=cli.blas_threads,
         default="1",
         help="BLAS threads for the run ('default': leave the library's choice); default 1",
     )
@@ -873,9 +919,15 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     )
     args = parser.parse_args(argv)
     if args.markdown:
-        report = json.loads(Path(args.markdown).read_text(encoding="utf-8"))
-        print(markdown(report["results"]))
+        report = read_report(args.markdown)
+        try:
+            print(markdown(report["results"]))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ValidationError(
+                f"--markdown {args.markdown}: a malformed row ({exc!r})"
+            ) from None
         return report
+    cli.check_writable(out_path(args), "--out", kind="file")
     quick = args.quick
     if args.backend == "torch":
         return _torch_main(args, quick)
@@ -926,9 +978,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "results": rows,
     }
     print(table(rows))
-    out = Path(args.out or f"runs/bench/{'quick' if quick else 'bench'}.json")
+    out = out_path(args)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(report, indent=2) + "\n")
+    atomic_write_text(out, json.dumps(report, indent=2) + "\n")
     _log(f"wrote {out} ({report['seconds']:.0f} s)")
     return report
 
@@ -954,10 +1006,9 @@ def _torch_main(args: Any, quick: bool) -> dict[str, Any]:
     }
     if rows:
         print(table(rows))
-    name = f"torch-{args.device.replace(':', '')}"
-    out = Path(args.out or f"runs/bench/{name}{'-quick' if quick else ''}.json")
+    out = out_path(args)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(report, indent=2) + "\n")
+    atomic_write_text(out, json.dumps(report, indent=2) + "\n")
     _log(f"wrote {out}")
     return report
 
@@ -966,4 +1017,4 @@ if __name__ == "__main__":
     from posc_env.threads import limit_blas_threads
 
     limit_blas_threads("posc_env.bench", sys.argv[1:])
-    main()
+    cli.main(main, PROG)

@@ -326,6 +326,15 @@ def check_writable(path: str | os.PathLike[str], option: str, kind: str = "folde
     return target
 
 
+def save_figure(fig: Any, path: str | os.PathLike[str], dpi: int = 110) -> None:
+    """A matplotlib figure as a PNG file, written atomically
+    (:func:`posc_env.files.atomic_write`)."""
+    from posc_env.files import atomic_write
+
+    with atomic_write(path, "wb") as f:
+        fig.savefig(f, format="png", dpi=dpi)
+
+
 # --- running a script -----------------------------------------------------------------------------
 
 
@@ -469,10 +478,15 @@ class Children:
                 self._guardian.stdin.flush()  # type: ignore[union-attr]
 
     def run(
-        self, cmd: Sequence[str], cwd: str | os.PathLike[str] | None = None, capture: bool = False
+        self,
+        cmd: Sequence[str],
+        cwd: str | os.PathLike[str] | None = None,
+        capture: bool = False,
+        timeout: float | None = None,
     ) -> subprocess.CompletedProcess:
         """Run ``cmd`` to its end in a group of its own (stdout/stderr captured as text with
-        ``capture``); its :class:`subprocess.CompletedProcess`."""
+        ``capture``); its :class:`subprocess.CompletedProcess`. After ``timeout`` seconds the
+        group is ended and :class:`subprocess.TimeoutExpired` raised."""
         proc = subprocess.Popen(
             list(cmd),
             cwd=cwd,
@@ -484,7 +498,7 @@ class Children:
         )
         self._tell(f"+{proc.pid}")
         try:
-            out, err = proc.communicate()
+            out, err = proc.communicate(timeout=timeout)
         except BaseException:
             self._end(proc)
             raise

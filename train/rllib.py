@@ -143,6 +143,8 @@ def check(args: Args) -> None:
         raise ValidationError("--measure-sampling names no env-runner count")
     if args.measure_out:
         cli.check_writable(args.measure_out, "--measure-out", kind="file")
+    if not args.measure_sampling:
+        common.check_output(args, common.run_name(args, "rllib_ppo"))
     if importlib.util.find_spec("ray") is None:
         raise ValidationError(
             "train.rllib needs ray[rllib], which is not installed in this Python; install it in "

@@ -397,8 +397,7 @@ def plot_importances(imp: dict[str, float], path: Path, title: str) -> None:
     ax.set_xlabel("importance")
     ax.set_title(title, fontsize=9)
     fig.tight_layout()
-    with atomic_write(path, "wb") as f:
-        fig.savefig(f, format="png", dpi=110)
+    cli.save_figure(fig, path, dpi=110)
     plt.close(fig)
 
 
