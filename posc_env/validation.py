@@ -241,6 +241,18 @@ def check_time_scale(value: Any, name: str, where: str = "") -> float:
     return v
 
 
+def most_in_window(times: Any, width: float) -> int:
+    """The most entries of the sorted ``times`` that one half-open interval ``[a, a + width)``
+    holds: the most breakpoints (pulse edges, switching instants) one step of ``width`` seconds
+    can be cut at. O(n log n), vectorised."""
+    t = np.asarray(times, dtype=np.float64).ravel()
+    if t.size == 0:
+        return 0
+    with np.errstate(over="ignore"):
+        ends = np.searchsorted(t, t + width, side="left")
+    return int((ends - np.arange(t.size)).max())
+
+
 def check_real_scalar(value: Any, name: str, where: str = "") -> float:
     """A finite real number (type rule of the module docstring)."""
     if not is_number(value):

@@ -13,10 +13,15 @@ from posc_env.errors import ValidationError
 from posc_env.model.scenario import Scenario
 from posc_env.model.topology import Schedule
 from posc_env.sim import EnvConfig, Simulator, make_config
+from posc_env.sim.backend import REAL_KINDS, real_actions
 from posc_env.sim.config import ACTION_BOUND
 from posc_env.validation import Array, check_choice
 
 RENDER_MODES = ("human", "rgb_array")
+
+#: The fast path's number rule: a real dtype kind (:data:`~posc_env.sim.backend.REAL_KINDS`).
+_REAL = frozenset(REAL_KINDS)
+_KIND = operator.attrgetter("dtype.kind")
 
 
 class PositiveConsensusEnv(ParallelEnv):
@@ -374,10 +379,12 @@ class PositiveConsensusEnv(ParallelEnv):
             )
         get = self._actions_of
         vals = get(actions) if get is not None else [actions[a] for a in self.possible_agents]
-        # Fast path: every action of the right length, and all of them one-dimensional (the
-        # stacked result is (M,): anything else raises or comes out 2-D, for the slow path).
+        # Fast path: every action a numpy array of a real dtype (the number rule: one dtype
+        # kind check each; a list or a tensor has no ``dtype.kind`` and takes the slow path) of
+        # the right length, and all of them one-dimensional (the stacked result is (M,):
+        # anything else raises or comes out 2-D, for the slow path).
         try:
-            if list(map(len, vals)) == self._act_lens:
+            if list(map(len, vals)) == self._act_lens and _REAL.issuperset(map(_KIND, vals)):
                 u = (
                     np.concatenate(vals, dtype=np.float64)
                     if out is None
@@ -385,7 +392,7 @@ class PositiveConsensusEnv(ParallelEnv):
                 )
                 if u.ndim == 1:
                     return u[:, None]
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, AttributeError):
             pass
         checked = [
             self._one_action(a, v, s)
@@ -396,13 +403,9 @@ class PositiveConsensusEnv(ParallelEnv):
 
     @staticmethod
     def _one_action(agent: str, value: Any, shape: tuple[int]) -> Array:
-        """Check and convert one agent's action (the slow path, with the error messages)."""
-        if isinstance(value, (str, bytes)):
-            raise ValidationError(f"{agent}: action is not numeric: {value!r}")
-        try:
-            ui = np.asarray(value, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise ValidationError(f"{agent}: action is not numeric: {value!r}") from None
+        """Check and convert one agent's action (the slow path, with the error messages):
+        the number rule of :func:`~posc_env.sim.backend.real_actions`, then the shape."""
+        ui = real_actions(value, f"{agent}: action is").astype(np.float64, copy=False)
         if ui.shape != shape:
             if ui.size == shape[0] and ui.ndim <= 1:
                 return ui.reshape(shape)

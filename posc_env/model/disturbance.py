@@ -56,6 +56,7 @@ from posc_env.validation import (
     check_positive_scalar,
     check_real_scalar,
     check_time_scale,
+    most_in_window,
 )
 
 Coefficients = tuple[Array, Array, Array]
@@ -106,6 +107,15 @@ class Disturbance:
     def time_scale(self) -> float:
         """Shortest gap between breakpoints that recur without end (inf: finitely many)."""
         return math.inf
+
+    def max_breakpoints(self, dt: float) -> float:
+        """An upper bound on the breakpoints inside one step of ``dt`` seconds: the pieces a
+        step is cut into, less one (:data:`posc_env.sim.config.MAX_PIECES_PER_STEP` bounds it
+        for every kind). The default counts the recurring ones, ``dt / time_scale``; a preset
+        with a finite list of breakpoints (pulses with a ``count``, ``intervals``) counts
+        those."""
+        scale = self.time_scale
+        return dt / scale if math.isfinite(scale) else 0.0
 
     def spec(self) -> dict[str, Any]:
         raise NotImplementedError
@@ -349,6 +359,17 @@ class Pulse(Disturbance):
             return math.inf
         gap = self.period - self.width
         return min(self.width, gap) if gap > 0 else self.period
+
+    def max_breakpoints(self, dt: float) -> float:
+        """Two edges per pulse: for ``count`` pulses, at most ``min(count, dt / period + 1)``
+        of them in one step (a count does not make the pulses any sparser); for
+        ``intervals``, the most edges any window of ``dt`` holds."""
+        if self.intervals is not None:
+            return float(most_in_window(self._flat, dt))
+        if self.count is None:
+            return super().max_breakpoints(dt)
+        per_step = dt / self.period + 1 if math.isfinite(self.period) else 1.0
+        return 2.0 * min(float(self.count), per_step)
 
     def breakpoints(self, t0: float, t1: float) -> list[float]:
         return self._edges(t0, t1)

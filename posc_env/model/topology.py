@@ -39,6 +39,7 @@ from posc_env.validation import (
     check_keys,
     check_positive_scalar,
     check_time_scale,
+    most_in_window,
 )
 
 #: Two times closer than this are the same instant (guards k*dt against a switching time).
@@ -305,6 +306,14 @@ class Switching:
         """Shortest time between two switches that recur without end (inf: finitely many)."""
         return float("inf")
 
+    def max_breakpoints(self, dt: float) -> float:
+        """An upper bound on the switching instants inside one step of ``dt`` seconds (each one
+        cuts the step; :data:`posc_env.sim.config.MAX_PIECES_PER_STEP` bounds it):
+        ``dt / time_scale`` by default, the most times any window of ``dt`` holds for an
+        explicit list."""
+        scale = self.time_scale
+        return dt / scale if math.isfinite(scale) else 0.0
+
     def schedule(self, rng: np.random.Generator) -> Schedule:  # pragma: no cover - abstract
         raise NotImplementedError
 
@@ -379,6 +388,9 @@ class ExplicitSwitching(Switching):
 
     def schedule(self, rng: np.random.Generator) -> Schedule:
         return Schedule(list(self.times), list(self.graphs))
+
+    def max_breakpoints(self, dt: float) -> float:
+        return float(most_in_window(self.times[1:], dt))
 
     def spec(self) -> dict[str, Any]:
         return {

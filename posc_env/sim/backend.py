@@ -29,12 +29,87 @@ import numpy as np
 
 from posc_env.errors import InputTypeError, ValidationError
 
-__all__ = ["BACKENDS", "NumpyBackend", "TorchBackend", "broadcast_rows", "make_backend"]
+__all__ = [
+    "BACKENDS",
+    "NumpyBackend",
+    "TorchBackend",
+    "broadcast_rows",
+    "make_backend",
+    "real_actions",
+]
 
 #: The accepted ``backend`` names.
 BACKENDS = ("numpy", "torch")
 
 _min, _max = np.minimum.reduce, np.maximum.reduce
+
+#: numpy dtype kinds an action may have: floats, signed and unsigned integers (the number rule
+#: of :mod:`posc_env.validation`: no bool, complex, string, bytes, date/time or object).
+REAL_KINDS = "fiu"
+
+
+def _shown(value: Any) -> str:
+    text = " ".join(repr(value).split())
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def real_actions(value: Any, label: str) -> np.ndarray:
+    """``value`` as a numpy array of a real dtype, under the package's number rule.
+
+    Parameters
+    ----------
+    value : array_like or torch.Tensor
+        Actions: a numpy array, a (nested) list of numbers, or a torch tensor (detached first,
+        so a tensor that requires grad is read as its values; on any device).
+    label : str
+        The subject of the messages, with its verb: ``"agent_2: action is"``, ``"actions are"``.
+
+    Raises
+    ------
+    InputTypeError
+        A string, bytes, bool, complex, date/time or object array (``np.asarray([Decimal(1)])``
+        is one), a sparse or meta torch tensor, or anything numpy cannot read as an array.
+    """
+    if type(value).__module__.startswith("torch"):
+        value = _torch_values(value, label)
+    if isinstance(value, (str, bytes)):
+        raise InputTypeError(f"{label} not numeric: {_shown(value)}")
+    try:
+        arr = np.asarray(value)
+    except (TypeError, ValueError, RuntimeError):
+        raise InputTypeError(f"{label} not numeric: {_shown(value)}") from None
+    if arr.dtype.kind not in REAL_KINDS:
+        what = (
+            f"an array of dtype {arr.dtype}"
+            if isinstance(value, np.ndarray)
+            else f"{_shown(value)} (dtype {arr.dtype})"
+        )
+        raise InputTypeError(f"{label} not numeric: {what}; actions are real floats or integers")
+    return arr
+
+
+def _torch_values(t: Any, label: str) -> Any:
+    """A torch tensor's values as numpy (detached, on the CPU, floats as float64)."""
+    import torch
+
+    if not isinstance(t, torch.Tensor):
+        return t
+    if t.layout != torch.strided:
+        raise InputTypeError(
+            f"{label} a sparse torch tensor (layout {t.layout}); pass a dense one "
+            "(tensor.to_dense())"
+        )
+    if t.is_complex() or t.dtype == torch.bool:
+        raise InputTypeError(
+            f"{label} not numeric (dtype {t.dtype}); actions are real floats or integers"
+        )
+    try:
+        t = t.detach().to("cpu")
+        return (t.to(torch.float64) if t.is_floating_point() else t).numpy()
+    except (RuntimeError, NotImplementedError, TypeError) as exc:  # a meta tensor: no data
+        raise InputTypeError(
+            f"{label} not numeric: a tensor on {t.device} whose values cannot be read ({exc})"
+        ) from None
 
 
 def broadcast_rows(a: np.ndarray, k: int) -> np.ndarray:
@@ -239,22 +314,37 @@ class TorchBackend:
         a.clamp_(-b, b)
 
     def actions(self, actions: Any) -> Any:
-        """``actions`` as a real tensor on the device (a tensor elsewhere is moved)."""
+        """``actions`` as a real tensor on the device (a tensor elsewhere is moved; one that
+        requires grad is detached), under the number rule of :func:`real_actions`: a bool,
+        complex, sparse or meta tensor is refused with :class:`InputTypeError`."""
         torch = self.torch
+        if not isinstance(actions, torch.Tensor):
+            return torch.as_tensor(real_actions(actions, "actions are"), device=self.device)
+        if actions.layout != torch.strided:
+            raise InputTypeError(
+                f"actions are a sparse torch tensor (layout {actions.layout}); pass a dense one "
+                "(tensor.to_dense())"
+            )
+        if actions.is_complex() or not (
+            actions.is_floating_point() or actions.dtype in _TORCH_INTEGERS(torch)
+        ):
+            raise InputTypeError(
+                f"actions are not numeric (dtype {actions.dtype}); actions are real floats or "
+                "integers"
+            )
         try:
-            if isinstance(actions, torch.Tensor):
-                a = actions.detach().to(self.device)
-            else:
-                a = torch.as_tensor(np.asarray(actions), device=self.device)
-        except (TypeError, ValueError, RuntimeError):
-            raise ValidationError(f"actions are not numeric: {actions!r}") from None
-        if a.is_complex() or not (a.is_floating_point() or a.dtype in _TORCH_INTEGERS(torch)):
-            raise ValidationError(f"actions are not numeric (dtype {a.dtype})")
-        return a
+            return actions.detach().to(self.device)
+        except (RuntimeError, NotImplementedError) as exc:  # a meta tensor: no data to move
+            raise InputTypeError(
+                f"actions are not numeric: a tensor on {actions.device} whose values cannot be "
+                f"read ({exc})"
+            ) from None
 
 
 def _TORCH_INTEGERS(torch: Any) -> tuple[Any, ...]:
-    return (torch.bool, torch.uint8, torch.int8, torch.int16, torch.int32, torch.int64)
+    """The integer dtypes an action tensor may have (bool is not a number: the rule of
+    :mod:`posc_env.validation`)."""
+    return (torch.uint8, torch.int8, torch.int16, torch.int32, torch.int64)
 
 
 def make_backend(backend: Any = "numpy", device: Any = None) -> NumpyBackend | TorchBackend:
@@ -304,9 +394,27 @@ def make_backend(backend: Any = "numpy", device: Any = None) -> NumpyBackend | T
         raise ValidationError(f"device={device!r} is not a torch device: {exc}") from None
     if dev.type == "cuda" and not torch.cuda.is_available():
         raise ValidationError(f"device={device!r}: torch.cuda.is_available() is False here")
-    if dev.type not in ("cpu", "cuda"):
-        try:
-            torch.empty(1, device=dev)
-        except (RuntimeError, ValueError) as exc:
-            raise ValidationError(f"device={device!r} is not usable here: {exc}") from None
+    if dev.type == "meta":
+        raise ValidationError(
+            f"device={device!r}: meta tensors hold no data, so the env cannot run on them; use "
+            "'cpu' or an accelerator"
+        )
+    _check_usable(torch, dev, device)
     return TorchBackend(dev)
+
+
+def _check_usable(torch: Any, dev: Any, device: Any) -> None:
+    """A float64 tensor made on ``dev``, used and read back: an unknown device type, a backend
+    torch was not built with (``"xpu"`` raised AssertionError, ``"hpu"`` ModuleNotFoundError),
+    a device index beyond the devices present, or one without float64 (Apple's ``"mps"``) fails
+    here, at construction, rather than at the first reset or step."""
+    try:
+        t = torch.ones(2, dtype=torch.float64, device=dev)
+        ok = float((t @ t).cpu()) == 2.0
+    except Exception as exc:  # torch raises many types for an unusable device
+        raise ValidationError(
+            f"device={device!r} is not usable here ({type(exc).__name__}: "
+            f"{str(exc).splitlines()[0] if str(exc) else 'no message'})"
+        ) from None
+    if not ok:
+        raise ValidationError(f"device={device!r} is not usable here (a test product was wrong)")

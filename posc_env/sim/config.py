@@ -196,17 +196,26 @@ def make_config(
 def _check_resolution(config: EnvConfig) -> None:
     """Reject a ``dt`` that would split every step into too many pieces, and episodes in which
     the pattern overflows or leaves the observation dtype's range."""
-    for what, scale in (
-        ("disturbance", config.disturbance.time_scale),
-        ("switching signal", config.scenario.switching.time_scale),
+    for what, signal in (
+        ("disturbance", config.disturbance),
+        ("switching signal", config.scenario.switching),
     ):
+        scale = signal.time_scale
         if config.dt / scale > MAX_PIECES_PER_STEP:
             raise ValidationError(
                 f"dt = {config.dt:g} spans {config.dt / scale:.3g} periods of the {what} "
                 f"(time scale {scale:g} s); at most {MAX_PIECES_PER_STEP} pieces per step "
                 "are supported: use a smaller dt"
             )
+        cuts = signal.max_breakpoints(config.dt)
+        if cuts > MAX_PIECES_PER_STEP:  # a finite list: pulses with a count, intervals, times
+            raise ValidationError(
+                f"dt = {config.dt:g}: one step holds up to {cuts:.3g} breakpoints of the {what} "
+                f"({_signal_spec(signal)}); at most {MAX_PIECES_PER_STEP} pieces per step are "
+                "supported: use a smaller dt"
+            )
     horizon = config.dt * config.max_cycles
+    _check_horizon(config, horizon)
     with np.errstate(all="ignore"), warnings.catch_warnings():
         warnings.simplefilter("ignore")
         growth = float(np.abs(expm(config.scenario.pattern.A0 * horizon)).max())
@@ -225,3 +234,32 @@ def _check_resolution(config: EnvConfig) -> None:
                 f"{horizon:g} s), beyond what float32 observations hold ({FLOAT32_SAFE:.3g}): "
                 "use a shorter episode or obs_dtype='float64'"
             )
+
+
+def _check_horizon(config: EnvConfig, horizon: float) -> None:
+    """The episode's last time ``dt * max_cycles`` must be a float, and within the
+    observation dtype's range: ``state()`` reports ``t`` in that dtype (a float32 ``t``
+    overflowed to inf at a huge ``dt`` while observations and rewards stayed finite)."""
+    limit = float(np.finfo(np.dtype(config.obs_dtype)).max)
+    if not math.isfinite(horizon) or horizon > limit:
+        hint = "obs_dtype='float64', " if config.obs_dtype == "float32" else ""
+        raise ValidationError(
+            f"dt * max_cycles = {config.dt:g} * {_count(config.max_cycles)} = {horizon:g} s is "
+            f"beyond {config.obs_dtype} range ({limit:.4g}), in which state() reports the time "
+            f"t: use {hint}a smaller dt or fewer max_cycles"
+        )
+
+
+def _count(n: int) -> str:
+    return str(n) if n < 10**15 else f"{float(n):.3g}"
+
+
+def _signal_spec(signal: Any) -> str:
+    """A short description of a disturbance or switching signal for a message."""
+    spec = signal.spec()
+    kind = spec.get("kind", "?")
+    listed = {k: len(v) for k, v in spec.items() if isinstance(v, (list, tuple)) and len(v) > 4}
+    short = {k: v for k, v in spec.items() if k != "kind" and k not in listed}
+    parts = [f"{k} = {v:g}" if isinstance(v, float) else f"{k} = {v}" for k, v in short.items()]
+    parts += [f"{n} {k}" for k, n in listed.items()]
+    return f"kind {kind!r}" + (": " + ", ".join(parts) if parts else "")

@@ -37,11 +37,18 @@ import scipy.sparse as sp
 from posc_env.errors import NonFiniteError, ValidationError
 from posc_env.model.discretisation import consensus_exponential
 from posc_env.model.topology import TIME_TOL, ExplicitSwitching, PeriodicSwitching
-from posc_env.sim.backend import NumpyBackend, TorchBackend, broadcast_rows
+from posc_env.sim.backend import (
+    REAL_KINDS,
+    NumpyBackend,
+    TorchBackend,
+    broadcast_rows,
+    real_actions,
+)
 from posc_env.sim.buffers import BufferPool, FreshBuffers
 from posc_env.sim.config import EnvConfig
 from posc_env.sim.engine import Engine
 from posc_env.sim.layout import Layout
+from posc_env.sim.memory import bytes_per_copy, check_copies
 from posc_env.sim.options import Overrides, parse_options, parse_seeds
 from posc_env.validation import Array
 
@@ -127,6 +134,16 @@ class Simulator:
         self.N = N = sc.n_agents
         self.n0, self.l, self.q = sc.pattern.n0, sc.pattern.l, sc.agents[0].q
         self.S, self.M = int(eng.n.sum()), int(eng.m.sum())
+        sizes = self.layout.sizes
+        obs_entries = N * int(max(sizes)) if padded and N else int(sum(sizes))
+        # Refuse a batch that cannot fit before allocating any of it (memory.py).
+        check_copies(
+            E,
+            bytes_per_copy(
+                self.S, self.M, N, self.n0, self.l, self.q, obs_entries, self.layout.dtype.itemsize
+            ),
+            be,
+        )
         self._gen = config.generator
         self._shared_schedule = isinstance(sc.switching, (PeriodicSwitching, ExplicitSwitching))
         self._build_observation_map()
@@ -721,21 +738,15 @@ class Simulator:
         be = self.backend
         if not be.is_numpy:
             a = be.actions(actions)
+        elif type(actions) is np.ndarray and actions.dtype.kind in REAL_KINDS:
+            a = actions  # the fast path: a real numpy array (the number rule, one check)
         else:
-            try:
-                a = np.asarray(actions)
-            except (TypeError, ValueError):
-                raise ValidationError(f"actions are not numeric: {actions!r}") from None
+            a = real_actions(actions, "actions are")
         if a.shape != (E, N, D):
             raise ValidationError(
                 f"actions have shape {tuple(a.shape)}; expected (num_envs, N, act_dim) = "
                 f"({E}, {N}, {D})"
             )
-        if be.is_numpy and a.dtype.kind not in "fiub":
-            try:
-                a = a.astype(np.float64)
-            except (TypeError, ValueError):
-                raise ValidationError(f"actions are not numeric (dtype {a.dtype})") from None
         flat = a.reshape(E, N * D)
         if self._u_pad:
             flat = flat[:, self._u_cols]
