@@ -43,9 +43,9 @@ def _f32(v):
     return np.asarray(v, dtype=np.float32).astype(np.float64)
 
 
-def _one_step(sc, d, h, feedback, x0, xi0, w0, observation="state"):
+def _one_step(sc, d, h, feedback, x0, xi0, w0, observation="state", obs_dtype="float32"):
     """One env step under ReferencePolicy from (x0, xi0, w0); returns (x1, xi1) stacked."""
-    env = posc_env.parallel_env(dt=h, observation=observation)
+    env = posc_env.parallel_env(dt=h, observation=observation, obs_dtype=obs_dtype)
     pol = ReferencePolicy(env, gains=d, feedback=feedback, uncertified="ignore")
     obs, _ = env.reset(seed=0, options={"x0": x0, "w0": w0})
     act, xi1 = pol.predict(obs, state=xi0)
@@ -65,7 +65,8 @@ def _stack(sc, per_agent):
 @pytest.mark.parametrize("feedback", ["state", "output"])
 @pytest.mark.parametrize("which", ["continuous", "sampled"])
 def test_step_matrix_is_the_env_step(sc, continuous, sampled, feedback, which):
-    """For random nonnegative (x, xbar, w), one env + policy step is step_matrix @ (x, xbar, w)."""
+    """For random nonnegative (x, xbar, w), one env + policy step is step_matrix @ (x, xbar, w)
+    (float64 observations, which the policy uses as they are; float32 ones it reads low)."""
     d = continuous if which == "continuous" else sampled
     h = H if which == "sampled" else 0.1
     rng = np.random.default_rng(1)
@@ -73,7 +74,7 @@ def test_step_matrix_is_the_env_step(sc, continuous, sampled, feedback, which):
     w0 = {a.name: _f32(rng.uniform(0, 2, sc.pattern.n0)) for a in sc.agents}
     xbar0 = {a.name: rng.uniform(0, 1, a.n) for a in sc.agents}
     xi0 = _stack(sc, {k: x0[k] - xbar0[k] for k in x0}) if feedback == "output" else None
-    x1, xi1 = _one_step(sc, d, h, feedback, x0, xi0, w0)
+    x1, xi1 = _one_step(sc, d, h, feedback, x0, xi0, w0, obs_dtype="float64")
     off = 0
     observer = "discrete" if which == "sampled" else "zoh"
     for a in sc.agents:

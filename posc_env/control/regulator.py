@@ -95,20 +95,25 @@ def solve_regulator(agent: Agent, pattern: Pattern) -> tuple[Array, Array]:
         (Assumption 3 fails).
     """
     n, m, n0 = agent.n, agent.m, pattern.n0
-    M, b = regulator_matrices(agent.A, agent.B, agent.C, pattern.A0, pattern.C0)
+    M0, b0 = regulator_matrices(agent.A, agent.B, agent.C, pattern.A0, pattern.C0)
+    # Units: equilibrate rows and columns by powers of two (exact in floating point), so that
+    # C = 1e-12 (X = 1e12) or B = 1e6 is solved like C = 1; z = col_scale * z_scaled.
+    row, col = equilibrate(M0)
+    M, b = M0 * row[:, None] * col[None, :], b0 * row
     scale = max(1.0, np.abs(M).max(initial=0.0), np.abs(b).max(initial=0.0))
     tol = RESIDUAL_TOL * scale
     z, *_ = np.linalg.lstsq(M, b, rcond=None)
     if np.abs(M @ z - b).max(initial=0.0) > tol * 1e3:
         raise DesignError(
             f"{agent.name}: the regulator equations A X + B U - X A0 = 0, C X = C0 have no "
-            f"solution (least-squares residual {np.abs(M @ z - b).max():.3g}); Assumption 3 fails"
+            f"solution (least-squares residual {np.abs(M @ z - b).max():.3g} in units where "
+            "the equations' largest coefficient is about 1); Assumption 3 fails"
         )
     rank = np.linalg.matrix_rank(M)
     unknowns = M.shape[1]
     if rank == unknowns:
         if z.min(initial=0.0) < -SIGN_TOL * max(1.0, np.abs(z).max()):
-            X, U = _split(z, n, m, n0)
+            X, U = _split(z * col, n, m, n0)
             which, pos, val = _most_negative(X, U)
             raise DesignError(
                 f"{agent.name}: the regulator equations have no nonnegative solution (Assumption "
@@ -130,14 +135,34 @@ def solve_regulator(agent: Agent, pattern: Pattern) -> tuple[Array, Array]:
                 f"reports {res.message.strip()!r}"
             )
         z = np.clip(res.x, 0.0, None)
-    X, U = _split(z, n, m, n0)
-    resid = regulator_residual(agent, pattern, X, U)
-    if resid > tol * 1e3:
+    if np.abs(M @ z - b).max(initial=0.0) > tol * 1e3:
         raise DesignError(
-            f"{agent.name}: the regulator solution found has residual {resid:.3g}; "
-            "the equations are ill-conditioned"
+            f"{agent.name}: the regulator solution found has residual "
+            f"{np.abs(M @ z - b).max():.3g} (equilibrated units); the equations are "
+            "ill-conditioned"
         )
-    return X, U
+    z = z * col
+    return _split(z, n, m, n0)
+
+
+def equilibrate(M: Array, sweeps: int = 8) -> tuple[Array, Array]:
+    """Row and column scalings by powers of two that bring every row's and column's largest
+    entry of ``row[:, None] * M * col`` near 1 (Ruiz's iteration, rounded to powers of two so
+    that scaling adds no rounding error). Zero rows and columns keep the factor 1."""
+    A = np.abs(np.asarray(M, dtype=float))
+    row, col = np.ones(A.shape[0]), np.ones(A.shape[1])
+    for _ in range(sweeps):
+        S = A * row[:, None] * col[None, :]
+        r = S.max(axis=1, initial=0.0)
+        row = row * _pow2(1.0 / np.sqrt(np.where(r > 0, r, 1.0)))
+        S = A * row[:, None] * col[None, :]
+        c = S.max(axis=0, initial=0.0)
+        col = col * _pow2(1.0 / np.sqrt(np.where(c > 0, c, 1.0)))
+    return row, col
+
+
+def _pow2(x: Array) -> Array:
+    return np.ldexp(1.0, np.round(np.log2(x)).astype(int))
 
 
 def _split(z: Array, n: int, m: int, n0: int) -> tuple[Array, Array]:

@@ -517,12 +517,18 @@ def sampled_gains(
     name = agent.name
     X, U = sampled_regulator(agent, pattern, h)
     s = sampled_plant(agent, pattern, h)
-    Ad, Bd, J0, C = s["Ad"], s["Bd"], s["J0"], agent.C
+    Ad, Bd = s["Ad"], s["Bd"]
+    # Units of d and e: the programs see J0 / alpha and C / beta (powers of two, exact), which
+    # scales the gain by 1 / (alpha beta) and leaves the optimal K1 and L C unchanged.
+    alpha, beta = _unit(s["J0"]), _unit(agent.C)
+    J0, C = s["J0"] / alpha, agent.C / beta
     if not output:
         K1, gam_syn = _state_lmi(Ad, Bd, J0, C, None, margin, name, h, slack)
+        gam_syn *= alpha * beta
         L = None
     else:
-        K1, L = _output_design(agent, pattern, h, margin, slack)
+        K1, Ln = _output_design(agent, pattern, h, margin, slack, J0, C)
+        L = Ln / beta  # L C = Ln (C / beta)
         gam_syn = None
     K1 = -canonical(-K1) + 0.0
     if L is not None:
@@ -557,8 +563,20 @@ def canonical(G: Array, bits: int = GAIN_BITS) -> Array:
     return np.ldexp(np.trunc(np.ldexp(mant, bits)), expo - bits) + 0.0
 
 
+def _unit(G: Array) -> float:
+    """The power of two nearest the largest ``|G|`` (1 for an empty or zero ``G``)."""
+    top = float(np.abs(G).max(initial=0.0))
+    return 1.0 if top == 0.0 else float(np.ldexp(1.0, round(math.log2(top))))
+
+
 def _output_design(
-    agent: Agent, pattern: Pattern, h: float, margin: float, slack: float
+    agent: Agent,
+    pattern: Pattern,
+    h: float,
+    margin: float,
+    slack: float,
+    J0: Array,
+    C: Array,
 ) -> tuple[Array, Array]:
     """Steps 2-3 for output feedback: separation, then observer LPs and coupled LMIs (descent).
 
@@ -566,13 +584,19 @@ def _output_design(
     matrix fixed, ``M Q`` is linear in ``(Q1, Y = K1 Q1)``: ``[[Ad Q1 + Bd Y, -Bd Y D],
     [0, (Ad - L C) Q1 D]]``. A step is kept only when the exact gain at ``z = 1`` falls by more
     than :data:`IMPROVE_TOL` (relative), so that rounding never decides between two designs.
+    ``J0`` and ``C`` come in the units of :func:`sampled_gains` (the returned ``L`` is for that
+    ``C``).
     """
     s = sampled_plant(agent, pattern, h)
-    Ad, Bd, J0, C = s["Ad"], s["Bd"], s["J0"], agent.C
+    Ad, Bd = s["Ad"], s["Bd"]
     n = agent.n
 
+    def loop(K1: Array, L: Array) -> tuple[Array, Array, Array]:
+        M = np.block([[Ad + Bd @ K1, -Bd @ K1], [np.zeros((n, n)), Ad - L @ C]])
+        return M, np.vstack([J0, J0]), np.hstack([C, np.zeros_like(C)])
+
     def exact(K1: Array, L: Array) -> float:
-        M, N, Ccl = whole_loop(agent, pattern, h, K1, L)
+        M, N, Ccl = loop(K1, L)
         if np.abs(np.linalg.eigvals(M)).max() >= 1.0:
             return math.inf
         return unit_circle_gain(M, N, Ccl)
@@ -585,7 +609,7 @@ def _output_design(
     L, _ = _observer_lp(Ad, C, J0, np.ones(n), agent.name, slack)
     best = exact(K1, L)
     for _ in range(ALTERNATIONS):
-        sol = _diagonal_weights(*whole_loop(agent, pattern, h, K1, L))
+        sol = _diagonal_weights(*loop(K1, L))
         if sol is None:
             break
         q = sol[0]
@@ -599,7 +623,8 @@ def _output_design(
             K1, best = K1_new, exact(K1_new, L)
         sens = np.linalg.solve((np.eye(n) - Ad - Bd @ K1).T, C.T).T @ (-Bd @ K1)  # (l, n) >= 0
         c = np.abs(sens).sum(axis=0)
-        L_new, _ = _observer_lp(Ad, C, J0, c + 1e-3 * max(float(c.max()), 1.0), agent.name, slack)
+        floor = 1e-3 * float(c.max()) if c.max() > 0 else 1e-3
+        L_new, _ = _observer_lp(Ad, C, J0, c + floor, agent.name, slack)
         if better(exact(K1, L_new), best):
             L, best = L_new, exact(K1, L_new)
     return K1, L
@@ -917,6 +942,7 @@ def verify_sampled_gains(
         given; ``l2_gain`` is the proven upper bound of ``||G(1)||_2``.
     """
     from posc_env.control.exact import linear_lyapunov, steady_gain_upper
+    from posc_env.control.verification import solution_scale
 
     name = agent.name
     X, U, K1, K2 = (np.asarray(v, float) for v in (X, U, K1, K2))
@@ -928,12 +954,14 @@ def verify_sampled_gains(
         float(np.abs(agent.C @ X - pattern.C0).max(initial=0.0)),
         float(np.abs(K2 - (U - K1 @ X)).max(initial=0.0)),
     )
-    if resid > regulator_tol:
+    tol = regulator_tol * solution_scale(X, U, K2)
+    if resid > tol:
         raise DesignError(
             f"{name}: the sampled regulator equations Ad X + Bd U = X e^(A0 h), C X = C0, "
-            f"K2 = U - K1 X fail by {resid:.3g} > {regulator_tol:.3g}"
+            f"K2 = U - K1 X fail by {resid:.3g} > {tol:.3g} ({regulator_tol:g} relative to the "
+            "solution's scale)"
         )
-    margins["regulator"] = regulator_tol - resid
+    margins["regulator"] = tol - resid
     output = K3 is not None
     mats = [("X", X), ("U", U), ("minus_K1", -K1), ("K2", K2)]
     if output:

@@ -287,16 +287,31 @@ def theorem2(
         q, _ = diagonal_lmi(
             agent.A, agent.B, margin=margin, q_max=q_max, where=agent.name, label=f"{label} (Q)"
         )
+    # Units of y: far from unit scale, the P inequality is solved for C / beta (beta a power
+    # of two, exact) and mapped back, P = beta^2 P' (the inequality is homogeneous in (P, C C)).
+    beta = _output_unit(agent.C)
     p, _ = diagonal_lmi(
         agent.A.T,
-        agent.C.T,
+        agent.C.T / beta,
         margin=margin,
         q_max=q_max,
         where=agent.name,
         label=f"{label} (P)",
         var="P",
     )
-    return _assemble(agent, pattern, X, U, q, p, gamma, label)
+    return _assemble(agent, pattern, X, U, q, p * beta**2, gamma, label)
+
+
+#: Output scales within [1 / UNIT_BAND, UNIT_BAND] are solved as given.
+UNIT_BAND = 16.0
+
+
+def _output_unit(C: Array) -> float:
+    """1 for ``max |C|`` within :data:`UNIT_BAND` of 1, else the nearest power of two."""
+    top = float(np.abs(C).max(initial=0.0))
+    if top == 0.0 or 1 / UNIT_BAND <= top <= UNIT_BAND:
+        return 1.0
+    return float(np.ldexp(1.0, round(np.log2(top))))
 
 
 def _assemble(

@@ -217,16 +217,17 @@ def verify_gains(
 
     resid = regulator_residual(agent, pattern, X, U)
     k2_dev = float(np.abs(K2 - (U - K1 @ X)).max(initial=0.0))
-    if resid > regulator_tol:
+    tol = regulator_tol * solution_scale(X, U, K2)
+    if resid > tol:
         raise DesignError(
             f"{name}: (X, U) do not solve the regulator equations; residual {resid:.3g} > "
-            f"{regulator_tol:.3g}"
+            f"{tol:.3g} ({regulator_tol:g} relative to the solution's scale)"
         )
-    if k2_dev > regulator_tol:
+    if k2_dev > tol:
         raise DesignError(
-            f"{name}: K2 must equal U - K1 X; they differ by {k2_dev:.3g} > {regulator_tol:.3g}"
+            f"{name}: K2 must equal U - K1 X; they differ by {k2_dev:.3g} > {tol:.3g}"
         )
-    margins["regulator"] = regulator_tol - max(resid, k2_dev)
+    margins["regulator"] = tol - max(resid, k2_dev)
     for label, mat in (("X", X), ("U", U), ("minus_K1", -K1), ("K2", K2)):
         low = float(mat.min(initial=0.0))
         margins[f"{label}_nonneg"] = low
@@ -292,6 +293,13 @@ def _proven_gain(agent: Agent, K1: Array, K3: Array | None) -> float:
     Am = np.where(np.eye(A.shape[0], dtype=bool), A, np.maximum(A, 0.0))
     upper = steady_gain_upper(Am, np.maximum(N, 0.0), np.maximum(C, 0.0), discrete=False)
     return zero_frequency_gain(A, N, C) if upper is None else upper
+
+
+def solution_scale(*mats: Array) -> float:
+    """``max(1, largest |entry|)`` of the regulator solution: residual tolerances are relative
+    to it, so that a problem in other units (``C = 1e-12``, hence ``X = 1e12``) is judged
+    alike."""
+    return max([1.0, *(float(np.abs(np.asarray(m)).max(initial=0.0)) for m in mats)])
 
 
 def theorem1_lmi(agent: Agent, Q: Array, gamma: float | None, exact: bool = False) -> Array:
