@@ -75,10 +75,15 @@ def _write_zip(path: Path, items: dict[str, bytes] | list[tuple[str, bytes]]) ->
 
 def _edit_data(ck: Path, edit, rel: str = "model.zip") -> None:
     """Rewrite the ``data`` JSON of ``ck/rel`` with ``edit(data)`` and re-record its hash."""
-    items = _members(ck / rel)
-    data = json.loads(items["data"])
+    data = json.loads(_members(ck / rel)["data"])
     edit(data)
-    items["data"] = json.dumps(data).encode()
+    _set_member(ck, "data", json.dumps(data).encode(), rel)
+
+
+def _set_member(ck: Path, name: str, raw: bytes, rel: str = "model.zip") -> None:
+    """Replace member ``name`` of ``ck/rel`` by ``raw`` and re-record the file's hash."""
+    items = _members(ck / rel)
+    items[name] = raw
     _write_zip(ck / rel, items)
     _rehash(ck, rel)
 
@@ -162,10 +167,7 @@ def test_a_pickle_in_policy_pth_is_refused_by_the_weights_only_loader(ppo, tmp_p
 
     buf = io.BytesIO()
     torch.save({"evil": Evil()}, buf)
-    items = _members(ppo / "model.zip")
-    items["policy.pth"] = buf.getvalue()
-    _write_zip(ppo / "model.zip", items)
-    _rehash(ppo, "model.zip")
+    _set_member(ppo, "policy.pth", buf.getvalue())
     with pytest.raises(ValidationError, match=r"policy\.pth is not a tensor file torch's weights"):
         sb3.load_checkpoint(ppo)
     assert not flag.exists()
@@ -223,16 +225,13 @@ def test_a_member_twice_is_refused(ppo):
 def test_compressed_records_inside_policy_pth_are_refused(ppo):
     """torch stores its records; a deflated one could inflate past what was read (a nested
     bomb), so it is refused before torch opens the file."""
-    items = _members(ppo / "model.zip")
-    with zipfile.ZipFile(io.BytesIO(items["policy.pth"])) as inner:
+    with zipfile.ZipFile(io.BytesIO(_members(ppo / "model.zip")["policy.pth"])) as inner:
         records = {n: inner.read(n) for n in inner.namelist()}
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as inner:
         for n, b in records.items():
             inner.writestr(n, b)
-    items["policy.pth"] = buf.getvalue()
-    _write_zip(ppo / "model.zip", items)
-    _rehash(ppo, "model.zip")
+    _set_member(ppo, "policy.pth", buf.getvalue())
     with pytest.raises(ValidationError, match=r"policy\.pth holds compressed records \['archive"):
         sb3.load_checkpoint(ppo)
 
@@ -240,15 +239,13 @@ def test_compressed_records_inside_policy_pth_are_refused(ppo):
 def test_tensors_of_another_shape_are_refused(ppo):
     import torch
 
-    items = _members(ppo / "model.zip")
-    state = torch.load(io.BytesIO(items["policy.pth"]), weights_only=True)
+    raw = _members(ppo / "model.zip")["policy.pth"]
+    state = torch.load(io.BytesIO(raw), weights_only=True)
     key = next(iter(state))
     state[key] = torch.zeros(3, 3)
     buf = io.BytesIO()
     torch.save(state, buf)
-    items["policy.pth"] = buf.getvalue()
-    _write_zip(ppo / "model.zip", items)
-    _rehash(ppo, "model.zip")
+    _set_member(ppo, "policy.pth", buf.getvalue())
     with pytest.raises(ValidationError, match=rf"policy\.pth entry '{key}' is \(\(3, 3\)"):
         sb3.load_checkpoint(ppo)
 
@@ -268,15 +265,12 @@ def test_unexpected_npz_members_are_refused(mappo, name):
 def test_an_npz_header_claiming_a_huge_array_is_refused_before_reading(mappo):
     """The header of an expected member claims 2^40 entries: refused from the header alone
     (numpy would allocate the array first)."""
-    items = _members(mappo / "weights.npz")
-    name = next(n for n in items if n.endswith("weight.npy"))
+    name = next(n for n in _members(mappo / "weights.npz") if n.endswith("weight.npy"))
     header = io.BytesIO()
     np.lib.format.write_array_header_1_0(
         header, {"descr": "<f4", "fortran_order": False, "shape": (1 << 40,)}
     )
-    items[name] = header.getvalue()
-    _write_zip(mappo / "weights.npz", items)
-    _rehash(mappo, "weights.npz")
+    _set_member(mappo, name, header.getvalue(), "weights.npz")
     with pytest.raises(ValidationError, match=rf"tensor '{name[:-4]}' has shape \(1099511627776,"):
         marl.load_checkpoint(mappo)
 

@@ -569,7 +569,7 @@ class ObsNormalizer:
     def load(cls, path: str | Path) -> ObsNormalizer:
         """Read a file written by :meth:`save`; every defect is a ValidationError naming it."""
         p = Path(path)
-        spec = _read_json(p)
+        spec = read_json(p)
         check_keys(
             spec,
             {"format", "obs_dim", "mean", "var", "clip_obs", "epsilon"},
@@ -954,11 +954,6 @@ DEFAULT_NET_ARCH = {
 _VALUE_NET = {"ppo": "vf", "sac": "qf"}
 
 
-def _read_json(path: Path) -> Any:
-    """A JSON file (bounded, duplicate keys refused), or a ValidationError naming it."""
-    return read_json(path)
-
-
 def layout_record(env: PositiveConsensusEnv, agent: str | None = None) -> dict[str, Any]:
     """What a checkpoint's config.json records of the layout it was trained on: the shared
     padded layout, or (``agent`` given) one agent's own observation and action sizes."""
@@ -1021,11 +1016,6 @@ def save_checkpoint_part(
     else:
         drop_stale_normalizer(folder, None)
     return {prefix + n: {"sha256": file_sha256(folder / n)} for n in names}
-
-
-def _check_file(folder: Path, name: str, files: Mapping[str, Any], cfg_file: Path) -> None:
-    """``folder / name`` is the file config.json records (same SHA-256)."""
-    check_recorded_file(folder, name, files, cfg_file)
 
 
 def _zip_error(zip_path: Path, exc: BaseException) -> ValidationError:
@@ -1310,7 +1300,7 @@ def _load_model(
                 f"{zip_path}: the model's {key} has shape {shape}; the env layout of "
                 f"{cfg_file.name} has {space.shape} (wrong env layout)"
             )
-    _check_file(folder, MODEL_FILE, cfg["files"], cfg_file)
+    check_recorded_file(folder, MODEL_FILE, cfg["files"], cfg_file)
     model = _build_model(zip_path, algo, data, obs_space, act_space)
     check_parameters(sum(p.numel() for p in model.policy.parameters()), f"{zip_path}: data")
     model.policy.load_state_dict(_policy_state(zip_path, model.policy), strict=True)
@@ -1351,7 +1341,7 @@ def _load_normalizer(
             f"{path}: statistics for {norm.obs_dim} observation entries; the model observes "
             f"{obs_dim} (a normalizer from another env layout)"
         )
-    _check_file(folder, NORMALIZER_FILE, cfg["files"], cfg_file)
+    check_recorded_file(folder, NORMALIZER_FILE, cfg["files"], cfg_file)
     return norm
 
 
@@ -1368,7 +1358,7 @@ def _config(path: Path) -> tuple[dict[str, Any], Path]:
     if not cfg_file.is_file():
         raise ValidationError(f"load_checkpoint: {cfg_file} not found (not a checkpoint folder)")
     inside(path, "config.json")
-    cfg = _read_json(cfg_file)
+    cfg = read_json(cfg_file)
     if not isinstance(cfg, dict):
         raise ValidationError(f"{cfg_file}: not a mapping")
     for key in ("algo", "env", "action_scale", "normalize"):
@@ -1545,7 +1535,7 @@ def convert_checkpoint(path: str | Path) -> Path:
 
     path = Path(path)
     cfg_file = path / "config.json"
-    cfg = _read_json(cfg_file)
+    cfg = read_json(cfg_file)
     env = parallel_env(**cfg["env"])
     mode = cfg.get("mode", "shared")
     parts = [(path, None)]
