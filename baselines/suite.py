@@ -89,8 +89,10 @@ def run_task(
     disturbance = kwargs.pop("disturbance")
     nominal = compare.bench_env(disturbance, kwargs)
     anchor = ANCHOR.format(task.feedback)
-    if not isinstance(policies.get(anchor), dict):
-        raise ValidationError(f"task {task.name}: the anchor {anchor} is not available")
+    got = policies.get(anchor)
+    if not isinstance(got, dict):
+        why = f": {got}" if isinstance(got, str) else " (no such policy)"
+        raise ValidationError(f"task {task.name}: the anchor {anchor} is not available{why}")
     raw: dict[str, dict[str, list]] = {}
     for seed in task.seeds(episodes=episodes):
         plant = task.plant(nominal.scenario, seed)

@@ -190,3 +190,19 @@ def test_readme_shows_the_generated_aggregate_table():
     results = (ROOT / "results" / "suite.md").read_text(encoding="utf-8")
     block = readme.split(start, 1)[1].split(end, 1)[0]
     assert block == results.split(start, 1)[1].split(end, 1)[0]
+
+
+def test_missing_anchor_names_the_cause():
+    """When the anchor could not be built, the task's error carries the reason (the design's own
+    message), not only the anchor's name."""
+    from baselines import suite as runner
+
+    cause = "agent_1: the sampled design at h = 0.4 is infeasible"
+    with pytest.raises(
+        ValidationError,
+        match=r"task paper-output: the anchor "
+        r"reference_output_sampled is not available: agent_1: the sampled design",
+    ):
+        runner.run_task(S.task("paper-output"), [], {"reference_output_sampled": cause}, 1, None)
+    with pytest.raises(ValidationError, match=r"is not available \(no such policy\)"):
+        runner.run_task(S.task("paper-output"), [], {}, 1, None)
