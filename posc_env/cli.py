@@ -343,6 +343,7 @@ class Terminated(BaseException):
 
 
 def _terminate(signum: int, frame: Any) -> None:
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)  # once: a second one must not cut the cleanup
     raise Terminated()
 
 
@@ -352,8 +353,9 @@ def main(run: Callable[[list[str]], Any], prog: str, argv: list[str] | None = No
     * :class:`ValidationError` or :class:`DesignError` (an invalid option or input): exit 2.
     * :class:`OSError` (a write that failed; the message names the file): exit 1.
     * SIGINT: ``<prog>: interrupted``, exit 130; SIGTERM: ``<prog>: terminated``, exit 143.
-      SIGTERM raises :class:`Terminated` in ``run`` (while this call lasts), so both signals
-      unwind ``run`` and its ``finally`` blocks, :class:`Children` included, before the exit.
+      SIGTERM raises :class:`Terminated` in ``run`` (while this call lasts; further SIGTERMs
+      are ignored while it unwinds), so both signals unwind ``run`` and its ``finally`` blocks,
+      :class:`Children` and :class:`train.common.RunFolder` included, before the exit.
     """
     old = signal.signal(signal.SIGTERM, _terminate)
     try:

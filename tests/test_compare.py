@@ -190,4 +190,5 @@ def test_command_line_errors_are_one_line(capsys):
         cli.main(compare.main, compare.PROG, ["--episodes", "0"])
     assert exc.value.code == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and err.startswith("python -m baselines.compare: error: episodes")
+    assert err.count("\n") == 1
+    assert err.startswith("python -m baselines.compare: error: argument --episodes: must be")

@@ -644,6 +644,7 @@ def train(
         args = dataclasses.replace(args, action_scale=args.residual_scale)
         key = "residual"
     kwargs = resolved_env(args)
+    use_vector_env(args)  # refuses --residual with --vector-env true
     run = run_name(args, algo)
     save_dir = check_output(args, run)
     seed_everything(args.seed, args.threads)
