@@ -190,6 +190,15 @@ def test_every_numeric_option_of_every_script_has_a_check():
                 assert name in script.CHECKS, f"{script.__name__}.{name} has no check"
 
 
+def test_what_the_scripts_can_build_the_loaders_accept():
+    from posc_env.rl import checkpoint
+
+    assert common.NET_WIDTH_MAX <= checkpoint.MAX_LAYER_WIDTH
+    obs, agents = 64, 8  # a generous observation; 8 independent PPO learners (pi and vf)
+    layers = obs * common.NET_WIDTH_MAX + common.NET_WIDTH_MAX**2 + common.NET_WIDTH_MAX
+    assert agents * 2 * layers < checkpoint.MAX_PARAMETERS
+
+
 OUTPUT_OPTIONS = [
     (ppo, ["--save-dir"], TINY_PPO),
     (ppo, ["--runs-dir"], TINY_PPO),

@@ -59,8 +59,10 @@ ACTION_SCALE = 20.0
 
 REPO = Path(__file__).resolve().parent.parent
 
-#: Widest hidden layer a script builds (the tuning studies search up to 256).
-NET_WIDTH_MAX = 1024
+#: Widest hidden layer a script builds (the tuning studies search up to 256): every network a
+#: script can train stays within the loaders' limits (:mod:`posc_env.rl.checkpoint`'s
+#: ``MAX_LAYER_WIDTH`` and ``MAX_PARAMETERS``, the latter with 8 independent PPO learners too).
+NET_WIDTH_MAX = 512
 #: Most env copies a script steps side by side.
 ENVS_MAX = 1024
 #: Most torch threads a script asks for.
