@@ -393,12 +393,14 @@ class ExplicitSwitching(Switching):
         return float(most_in_window(self.times[1:], dt))
 
     def spec(self) -> dict[str, Any]:
-        return {
+        out: dict[str, Any] = {
             "kind": "explicit",
             "times": list(self.times),
             "graphs": list(self.graphs),
-            "min_dwell": self.min_dwell,
         }
+        if math.isfinite(self.min_dwell):  # one time, no dwell: inf, which files cannot hold
+            out["min_dwell"] = self.min_dwell
+        return out
 
 
 class RandomSwitching(Switching):

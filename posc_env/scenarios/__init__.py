@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from posc_env.errors import ValidationError
+from posc_env.files import check_name
 from posc_env.model.scenario import FIELDS, Scenario
 from posc_env.model.systems import Agent, Pattern
 from posc_env.validation import check_keys
@@ -184,6 +185,7 @@ def from_dict(spec: Any) -> Scenario:
     for k, a in enumerate(raw_agents):
         where = f"agents[{k}]"
         check_keys(a, _AGENT_FIELDS, where, _AGENT_FIELDS_ORDER, "a mapping with name, A, B, C, D")
+        check_name(a["name"], f"{where}: agent name")  # before _with_path, which reads a name
         agents.append(
             _with_path(where, lambda a=a: Agent(a["name"], a["A"], a["B"], a["C"], a["D"]))
         )

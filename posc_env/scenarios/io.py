@@ -56,9 +56,11 @@ __all__ = ["load", "save"]
 FORMATS = {".yaml": "yaml", ".yml": "yaml", ".json": "json"}
 
 #: Largest scenario file read (bytes), counted while reading. A scenario of 10,000 agents with
-#: 3x3 matrices is about 2 MB in JSON (20,000 agents of the paper's kind, edges by name: about
-#: 4 MB); 16 MiB leaves room for four times that and bounds the parse (a few seconds of YAML).
-MAX_FILE_BYTES = 16 * 2**20
+#: 3x3 matrices is about 2 MB in JSON, 20,000 agents with 1x1 matrices and a chain of edges by
+#: name 1.9 MB; 8 MiB leaves room for four times that and bounds the parse: PyYAML's pure
+#: Python safe loader (the one that can refuse aliases) reads about 0.1 MB/s, so the largest
+#: YAML file accepted parses in about a minute, the largest JSON file in a few seconds.
+MAX_FILE_BYTES = 8 * 2**20
 
 #: Bytes asked of the file system per read.
 _CHUNK = 2**20

@@ -403,6 +403,13 @@ def make_backend(backend: Any = "numpy", device: Any = None) -> NumpyBackend | T
     return TorchBackend(dev)
 
 
+def _first(exc: BaseException) -> str:
+    """The first sentence of an exception's message, at most 120 characters."""
+    text = " ".join(str(exc).split()) or "no message"
+    text = text.split(". ")[0]
+    return text if len(text) <= 120 else text[:117] + "..."
+
+
 def _check_usable(torch: Any, dev: Any, device: Any) -> None:
     """A float64 tensor made on ``dev``, used and read back: an unknown device type, a backend
     torch was not built with (``"xpu"`` raised AssertionError, ``"hpu"`` ModuleNotFoundError),
@@ -413,8 +420,7 @@ def _check_usable(torch: Any, dev: Any, device: Any) -> None:
         ok = float((t @ t).cpu()) == 2.0
     except Exception as exc:  # torch raises many types for an unusable device
         raise ValidationError(
-            f"device={device!r} is not usable here ({type(exc).__name__}: "
-            f"{str(exc).splitlines()[0] if str(exc) else 'no message'})"
+            f"device={device!r} is not usable here ({type(exc).__name__}: {_first(exc)})"
         ) from None
     if not ok:
         raise ValidationError(f"device={device!r} is not usable here (a test product was wrong)")
