@@ -14,7 +14,8 @@ checkpoint; children end with their parent.
 * SIGTERM, SIGINT and SIGKILL of ``python -m train.ppo`` while it retrains over an existing
   checkpoint keep that checkpoint and its progress.csv byte for byte.
 * SIGTERM, SIGINT and SIGKILL of a parent that runs a child group (:class:`posc_env.cli.Children`)
-  leave no child and no temporary folder; so does SIGTERM of ``baselines.compare --quick``.
+  leave no child and no temporary folder; so do SIGTERM and SIGKILL of
+  ``baselines.compare --quick``.
 
 Nothing here skips: a test that cannot run fails. Timeouts guard against hangs only; no test
 asserts on time.
@@ -490,7 +491,8 @@ def test_children_end_with_their_parent(sig, tmp_path):
     assert not folder.exists()
 
 
-def test_sigterm_of_compare_quick_ends_its_training_child(tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL])
+def test_a_kill_of_compare_quick_ends_its_training_child(sig, tmp_path):
     tmpdir = tmp_path / "tmp"
     tmpdir.mkdir()
     env = dict(os.environ, TMPDIR=str(tmpdir))
@@ -510,12 +512,22 @@ def test_sigterm_of_compare_quick_ends_its_training_child(tmp_path):
                 return int(stat.parent.name)
         return None
 
+    def ours() -> list[str]:  # the temporary checkpoints (torch may keep caches there too)
+        return [p.name for p in tmpdir.iterdir() if p.name.startswith("posc_quick_")]
+
     _wait_for("a training child", lambda: training_child() is not None, proc)
     child = training_child()
-    proc.send_signal(signal.SIGTERM)
+    assert child is not None and ours()
+    proc.send_signal(sig)
     _out, err = proc.communicate(timeout=DEADLINE)
-    assert proc.returncode == 143, err[-2000:]
-    assert err.strip().splitlines()[-1] == f"{compare.PROG}: terminated", err[-2000:]
-    assert child is not None and _gone(child)
-    assert list(tmpdir.iterdir()) == []  # the temporary checkpoints are removed
+    assert _gone(child), "the training child outlived compare"
+    if sig == signal.SIGKILL:  # the kernel ends the child, the guardian removes the folder
+        assert proc.returncode == -signal.SIGKILL
+        end = time.monotonic() + DEADLINE
+        while ours() and time.monotonic() < end:
+            time.sleep(0.05)
+    else:
+        assert proc.returncode == 143, err[-2000:]
+        assert err.strip().splitlines()[-1] == f"{compare.PROG}: terminated", err[-2000:]
+    assert ours() == []
     assert not (tmp_path / "out" / "benchmark.json").exists()
