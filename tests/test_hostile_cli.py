@@ -274,6 +274,18 @@ def test_traversal_and_odd_scenario_names_stay_inside_runs(workdir, capsys):
         common.save_dir_of(type("B", (), {"save_dir": "", "runs_dir": "runs"}), "../x")
 
 
+def test_an_agent_name_that_leaves_the_folder_is_refused_before_the_run(workdir, capsys):
+    from posc_env.scenarios import io, paper
+
+    text = io.save(paper(), workdir / "paper.yaml").read_text()
+    (workdir / "bad.yaml").write_text(text.replace("name: agent_1\n", 'name: "../x"\n', 1))
+    before = _tree(workdir)
+    argv = ["--mode", "independent", "--scenario", "bad.yaml", "--save-dir", "ckpt", *TINY_PPO]
+    err = _refused(capsys, ppo, argv)
+    assert "'../x' is not a valid name" in err
+    assert _tree(workdir) == before
+
+
 # --- atomic outputs under injected faults ---------------------------------------------------------
 
 

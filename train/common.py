@@ -649,6 +649,11 @@ def train(
     use_vector_env(args)  # refuses --residual with --vector-env true
     run = run_name(args, algo)
     save_dir = check_output(args, run)
+    if args.mode == "independent":  # each agent's part goes to <folder>/<agent name>
+        from posc_env.rl.checkpoint import agent_folder
+
+        for a in posc_env.parallel_env(**kwargs).possible_agents:
+            agent_folder(save_dir, a, "--mode independent")
     seed_everything(args.seed, args.threads)
     with RunFolder(save_dir) as folder:
         if args.mode == "independent":
