@@ -159,3 +159,25 @@ def test_bang_bang_disturbance_from_rest(sc, designs):
             low, top = min(low, float(env._x.min())), max(top, float(env._x.max()))
         assert top > 1.0, label  # the disturbance did drive the state
         assert low >= -THRESHOLD * top, (label, low, top)
+
+
+def test_a_design_the_low_reading_does_not_cover_is_flagged(sc):
+    """Gains positive for exact measurements whose observer y-gain has a negative entry (so a
+    low reading could lower xbar) are reported, and refused with uncertified='raise'."""
+    import dataclasses
+
+    from posc_env.errors import ValidationError
+    from posc_env.policies.reference import check_sampling_period
+
+    d = design(sc, feedback="output", dt=0.4)
+    agents = dict(d.agents)
+    for name in ("agent_3", "agent_4"):
+        g = agents[name]
+        agents[name] = dataclasses.replace(g, K3=g.K3 * np.array([[-0.01], [1.0]]))
+    bad = dataclasses.replace(d, agents=agents)
+    msgs = check_sampling_period(sc, bad, "output", 0.4, "ignore")
+    assert len(msgs) == 1 and msgs[0].startswith("agent_3, agent_4: the sampled output-feedback")
+    assert "y-gain has a negative entry" in msgs[0] and "float32" in msgs[0]
+    env = posc_env.parallel_env(scenario=sc, dt=0.4, observation="state")
+    with pytest.raises(ValidationError, match=r"positive for exact measurements, but its observer"):
+        ReferencePolicy(env, gains=bad, feedback="output", uncertified="raise")

@@ -159,6 +159,14 @@ def check_sampling_period(
         K3 = g.K3 if feedback == "output" else None
         T = step_matrix(a, g.K1, g.K2, K3, h, observer)
         if not _negative(T).any():
+            reason = _low_reads_uncovered(a, g, K3, h, observer)
+            if reason:
+                names = ", ".join(scenario.agent_names[i] for i in group)
+                out.append(
+                    f"{names}: the sampled {feedback}-feedback loop at dt = {h:g} is positive "
+                    f"for exact measurements, but {reason}: rounded observations (float32) are "
+                    "not covered by its certificate"
+                )
             continue
         low, where = most_negative_entry(T, a.n, g.K2.shape[1], K3 is not None)
         cert = certs.get(a.name)
@@ -178,6 +186,21 @@ def check_sampling_period(
         for msg in out:
             gymnasium.logger.warn(msg)
     return out
+
+
+def _low_reads_uncovered(agent: Any, g: Any, K3: Any, h: float, observer: str) -> str:
+    """Why measurements read low might not keep the loop positive ("" when they do): the
+    argument of the module docstring needs ``K1 <= 0`` and the observer's ``Gy >= 0``."""
+    from posc_env.control.sampled import observer_step
+
+    K1 = np.asarray(g.K1, dtype=float)
+    if K1.max(initial=0.0) > 0:
+        return f"K1 has a positive entry ({K1.max():.3g})"
+    if K3 is not None:
+        Gy = observer_step(agent, K3, h, observer)[2]
+        if Gy.min(initial=0.0) < 0:
+            return f"its observer's y-gain has a negative entry ({Gy.min():.3g})"
+    return ""
 
 
 def read_low(values: Array, dtype: Any) -> Array:
