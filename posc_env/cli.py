@@ -351,7 +351,8 @@ def main(run: Callable[[list[str]], Any], prog: str, argv: list[str] | None = No
     """Call ``run(argv)`` as a command: every failure becomes one line on stderr.
 
     * :class:`ValidationError` or :class:`DesignError` (an invalid option or input): exit 2.
-    * :class:`OSError` (a write that failed; the message names the file): exit 1.
+    * :class:`OSError` (a write that failed; the message names the file): exit 1; a closed
+      stdout (``| head``) ends quietly with exit 1.
     * SIGINT: ``<prog>: interrupted``, exit 130; SIGTERM: ``<prog>: terminated``, exit 143.
       SIGTERM raises :class:`Terminated` in ``run`` (while this call lasts; further SIGTERMs
       are ignored while it unwinds), so both signals unwind ``run`` and its ``finally`` blocks,
@@ -366,6 +367,10 @@ def main(run: Callable[[list[str]], Any], prog: str, argv: list[str] | None = No
         _fail(prog, "interrupted", 130)
     except Terminated:
         _fail(prog, "terminated", 143)
+    except BrokenPipeError:  # the reader of stdout left (``| head``): end quietly
+        with contextlib.suppress(OSError):
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        raise SystemExit(1) from None
     except OSError as exc:
         _fail(prog, f"error: {exc}", 1)
     finally:
