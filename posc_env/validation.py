@@ -59,14 +59,24 @@ def _describe(value: Any) -> str:
     return f"{text} ({type(value).__name__})"
 
 
-def _short(value: Any) -> str:
-    text = repr(value)
-    return text if len(text) <= 40 else text[:37] + "..."
+def _short(value: Any, limit: int = 40) -> str:
+    return short_repr(value, limit)
 
 
-def _int_repr(value: int) -> str:
-    digits = value.bit_length() * math.log10(2)
+def short_repr(value: Any, limit: int = 60) -> str:
+    """``repr(value)`` on one line, cut to ``limit`` characters (for messages)."""
+    text = " ".join(repr(value).split())
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def int_text(value: int) -> str:
+    """An integer for a message: its digits, or ``an integer of about 10^k`` from 30 digits on
+    (``10**400`` would print 401 digits)."""
+    digits = abs(value).bit_length() * math.log10(2)
     return str(value) if digits < 30 else f"an integer of about 10^{int(digits)}"
+
+
+_int_repr = int_text
 
 
 def _check_leaves(

@@ -561,7 +561,11 @@ def eight_gib(monkeypatch):
 
 @pytest.mark.parametrize(
     ("num_envs", "shown"),
-    [(10**8, "100000000"), (10**30, r"about 10\^30"), (10**400, r"about 10\^400")],
+    [
+        (10**8, "100000000"),
+        (10**30, r"an integer of about 10\^30"),
+        (10**400, r"an integer of about 10\^400"),
+    ],
 )
 def test_a_batch_beyond_memory_is_refused_with_the_estimate(eight_gib, num_envs, shown):
     with pytest.raises(

@@ -59,7 +59,9 @@ class PositiveConsensusEnv(ParallelEnv):
     none of them, and libraries that rescale a policy's [-1, 1] outputs onto the box (RLlib,
     Tianshou) start an untrained policy at inputs within a few times the reference's, not
     ±1000. Finite actions outside the box are clipped and flagged with
-    ``infos[agent]["action_clipped"]``; a NaN or infinite action raises ``ValueError``.
+    ``infos[agent]["action_clipped"]``; a NaN or infinite action raises ``ValueError``, and an
+    action that is not real floats or integers (bool, complex, strings, date/time, object
+    arrays) raises :class:`~posc_env.errors.InputTypeError`.
 
     ## Observation Space
 
@@ -324,9 +326,13 @@ class PositiveConsensusEnv(ParallelEnv):
         Parameters
         ----------
         actions : dict agent -> (m_i,) array_like
-            One action per live agent. Finite values outside the box are clipped (and flagged
-            in ``infos[agent]["action_clipped"]``); NaN or infinite values raise
-            ValidationError naming the agent.
+            One action per live agent: a numpy array, a list of numbers or a (dense) torch
+            tensor, of real floats or integers (a tensor that requires grad is read as its
+            values). Finite values outside the box are clipped (and flagged in
+            ``infos[agent]["action_clipped"]``); NaN or infinite values raise
+            ValidationError naming the agent; anything else -- bool, complex, strings, bytes,
+            datetime64/timedelta64, object arrays, sparse tensors -- raises InputTypeError
+            naming the agent (the package's number rule, :mod:`posc_env.validation`).
 
         Returns
         -------

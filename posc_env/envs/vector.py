@@ -94,14 +94,20 @@ class VectorPositiveConsensusEnv(Simulator):
     Parameters
     ----------
     num_envs : int
-        Number of copies E.
+        Number of copies E. The memory they need is estimated before anything is allocated
+        (:mod:`posc_env.sim.memory`, a few kB a copy of the paper scenario); a batch beyond
+        half of the machine's memory (half of the device's with torch on CUDA) is refused
+        with the estimate in the message.
     backend : {"numpy", "torch"}
         The array library of the step (:mod:`posc_env.sim.backend`). With ``"torch"`` the
         observations, rewards, terminations, truncations and infos are tensors on ``device``
         and actions may be tensors; the semantics are the numpy backend's (equal to float64
         round-off). The sparse large-N path is numpy only.
     device : None, str or torch.device
-        numpy: None or ``"cpu"``; torch: any device (default ``"cpu"``).
+        numpy: None or ``"cpu"``; torch: a device torch can compute on here (default
+        ``"cpu"``), tried at construction (:func:`posc_env.sim.backend.make_backend`):
+        ``"meta"``, a backend torch was not built with (``"xpu"``) or a device index beyond
+        those present is refused there, not at the first reset.
     **kwargs
         Every keyword of :func:`posc_env.parallel_env` except ``render_mode`` (render one copy
         with a ParallelEnv instead).
@@ -188,8 +194,11 @@ class VectorPositiveConsensusEnv(Simulator):
         Parameters
         ----------
         actions : (E, N, act_dim) array_like
-            Agent i of copy k applies ``actions[k, i, :m_i]``; padding is ignored. Finite
-            values outside ``[-action_bound, action_bound]`` are clipped (and flagged in
+            Agent i of copy k applies ``actions[k, i, :m_i]``; padding is ignored. Real
+            floats or integers only (a numpy array, nested lists, or a dense torch tensor,
+            detached if it requires grad): bool, complex, strings, date/time, object arrays
+            and sparse tensors raise InputTypeError. Finite values outside
+            ``[-action_bound, action_bound]`` are clipped (and flagged in
             ``infos["action_clipped"]``); NaN or infinite values raise ValidationError.
 
         Returns

@@ -50,6 +50,7 @@ from posc_env.errors import ValidationError
 from posc_env.files import atomic_write_text
 from posc_env.model.scenario import Scenario
 from posc_env.scenarios import from_dict, to_dict
+from posc_env.validation import short_repr
 
 __all__ = ["load", "save"]
 
@@ -76,15 +77,11 @@ class _DuplicateKey(Exception):
     def message(self, file: Path) -> str:
         where = f"{self.path}: " if self.path else ""
         lines = f" (lines {self.lines[0]} and {self.lines[1]})" if self.lines else ""
+        key = short_repr(self.key)
         return (
-            f"{file}: {where}duplicate key {_shown(self.key)}{lines}; a key may appear only once "
-            "(the parser would silently keep the last one)"
+            f"{file}: {where}duplicate key {key}{lines}; a key may appear only once (the parser "
+            "would silently keep the last one)"
         )
-
-
-def _shown(key: Any) -> str:
-    text = repr(key)
-    return text if len(text) <= 60 else text[:57] + "..."
 
 
 def _field_path(parts: list[Any]) -> str:

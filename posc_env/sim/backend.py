@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from posc_env.errors import InputTypeError, ValidationError
+from posc_env.validation import short_repr
 
 __all__ = [
     "BACKENDS",
@@ -46,11 +47,6 @@ _min, _max = np.minimum.reduce, np.maximum.reduce
 #: numpy dtype kinds an action may have: floats, signed and unsigned integers (the number rule
 #: of :mod:`posc_env.validation`: no bool, complex, string, bytes, date/time or object).
 REAL_KINDS = "fiu"
-
-
-def _shown(value: Any) -> str:
-    text = " ".join(repr(value).split())
-    return text if len(text) <= 60 else text[:57] + "..."
 
 
 def real_actions(value: Any, label: str) -> np.ndarray:
@@ -73,16 +69,16 @@ def real_actions(value: Any, label: str) -> np.ndarray:
     if type(value).__module__.startswith("torch"):
         value = _torch_values(value, label)
     if isinstance(value, (str, bytes)):
-        raise InputTypeError(f"{label} not numeric: {_shown(value)}")
+        raise InputTypeError(f"{label} not numeric: {short_repr(value)}")
     try:
         arr = np.asarray(value)
     except (TypeError, ValueError, RuntimeError):
-        raise InputTypeError(f"{label} not numeric: {_shown(value)}") from None
+        raise InputTypeError(f"{label} not numeric: {short_repr(value)}") from None
     if arr.dtype.kind not in REAL_KINDS:
         what = (
             f"an array of dtype {arr.dtype}"
             if isinstance(value, np.ndarray)
-            else f"{_shown(value)} (dtype {arr.dtype})"
+            else f"{short_repr(value)} (dtype {arr.dtype})"
         )
         raise InputTypeError(f"{label} not numeric: {what}; actions are real floats or integers")
     return arr
@@ -354,8 +350,9 @@ def make_backend(backend: Any = "numpy", device: Any = None) -> NumpyBackend | T
     ----------
     backend : {"numpy", "torch"}
     device : None, str or torch.device
-        numpy: None or ``"cpu"``. torch: any torch device (default ``"cpu"``); ``"cuda"``
-        needs ``torch.cuda.is_available()``.
+        numpy: None or ``"cpu"``. torch: a torch device that works here (default ``"cpu"``):
+        ``"cuda"`` needs ``torch.cuda.is_available()``; ``"meta"`` (no data) is refused; any
+        other device must make, multiply and read back a float64 tensor at construction.
 
     Raises
     ------

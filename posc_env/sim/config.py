@@ -20,7 +20,7 @@ from scipy.linalg import expm
 from posc_env.errors import ValidationError
 from posc_env.model.disturbance import Disturbance, make_disturbance
 from posc_env.model.scenario import Scenario
-from posc_env.validation import check_choice, check_integer, check_positive_scalar
+from posc_env.validation import check_choice, check_integer, check_positive_scalar, int_text
 
 __all__ = [
     "ACTION_BOUND",
@@ -32,7 +32,10 @@ __all__ = [
     "resolve_scenario",
 ]
 
-#: At most this many pieces (disturbance breakpoints, switching instants) per step on average.
+#: At most this many pieces (disturbance breakpoints, switching instants) per step: on average
+#: for those that recur without end (``dt / time_scale``), in any one step for a finite list
+#: (pulses with a ``count``, pulse ``intervals``, explicit switching ``times``: their
+#: ``max_breakpoints(dt)``); a counted pulse train once skipped the limit (25 s for one step).
 MAX_PIECES_PER_STEP = 10_000
 #: Steps per episode at most: the horizon ``dt * max_cycles`` must be a float (longer episodes
 #: are then refused by the pattern-growth check with their own message).
@@ -244,14 +247,10 @@ def _check_horizon(config: EnvConfig, horizon: float) -> None:
     if not math.isfinite(horizon) or horizon > limit:
         hint = "obs_dtype='float64', " if config.obs_dtype == "float32" else ""
         raise ValidationError(
-            f"dt * max_cycles = {config.dt:g} * {_count(config.max_cycles)} = {horizon:g} s is "
+            f"dt * max_cycles = {config.dt:g} * {int_text(config.max_cycles)} = {horizon:g} s is "
             f"beyond {config.obs_dtype} range ({limit:.4g}), in which state() reports the time "
             f"t: use {hint}a smaller dt or fewer max_cycles"
         )
-
-
-def _count(n: int) -> str:
-    return str(n) if n < 10**15 else f"{float(n):.3g}"
 
 
 def _signal_spec(signal: Any) -> str:

@@ -25,6 +25,7 @@ import os
 from typing import Any
 
 from posc_env.errors import ValidationError
+from posc_env.validation import int_text
 
 __all__ = ["FALLBACK_BYTES", "MEMORY_FRACTION", "bytes_per_copy", "check_copies", "memory_limit"]
 
@@ -103,14 +104,10 @@ def check_copies(num_envs: int, per_copy: int, backend: Any = None) -> None:
     if need > limit:
         most = max(limit // max(per_copy, 1), 1)
         raise ValidationError(
-            f"num_envs = {_count(num_envs)} would need about {_size(need)} ({_size(per_copy)} "
+            f"num_envs = {int_text(num_envs)} would need about {_size(need)} ({_size(per_copy)} "
             f"per copy of this scenario); the limit is {_size(limit)}, {where}: use at most "
-            f"about {_count(most)} copies"
+            f"about {int_text(most)} copies"
         )
-
-
-def _count(n: int) -> str:
-    return str(n) if n < 10**15 else f"about 10^{len(str(n)) - 1}"
 
 
 def _size(n: int) -> str:
