@@ -373,8 +373,27 @@ def main(run: Callable[[list[str]], Any], prog: str, argv: list[str] | None = No
         raise SystemExit(1) from None
     except OSError as exc:
         _fail(prog, f"error: {exc}", 1)
+    except Exception as exc:  # a library that wrapped the signal (Ray: SystemError from it)
+        signalled = _signal_cause(exc)
+        if signalled is None:
+            raise
+        _fail(prog, *signalled)
     finally:
         signal.signal(signal.SIGTERM, old)
+
+
+def _signal_cause(exc: BaseException) -> tuple[str, int] | None:
+    """``("terminated", 143)`` / ``("interrupted", 130)`` if a signal's exception is in the
+    chain of causes of ``exc``, else None."""
+    seen: set[int] = set()
+    while exc is not None and id(exc) not in seen:
+        seen.add(id(exc))
+        if isinstance(exc, Terminated):
+            return "terminated", 143
+        if isinstance(exc, KeyboardInterrupt):
+            return "interrupted", 130
+        exc = exc.__cause__ or exc.__context__
+    return None
 
 
 def _fail(prog: str, message: str, code: int) -> None:

@@ -350,6 +350,24 @@ def test_a_failed_write_is_one_line_exit_1(tmp_path, capsys, monkeypatch):
     assert path.read_text() == "previous\n"
 
 
+@pytest.mark.parametrize(
+    ("signalled", "word", "code"),
+    [(cli.Terminated, "terminated", 143), (KeyboardInterrupt, "interrupted", 130)],
+)
+def test_a_signal_wrapped_by_a_library_is_still_one_line(signalled, word, code, capsys):
+    """Ray's ``ray.wait`` turns the handler's exception into a SystemError caused by it."""
+
+    def run(argv):
+        try:
+            raise signalled()
+        except BaseException as exc:
+            raise SystemError("returned a result with an exception set") from exc
+
+    with pytest.raises(SystemExit) as exc:
+        cli.main(run, "prog", [])
+    assert exc.value.code == code and capsys.readouterr().err == f"prog: {word}\n"
+
+
 # --- the run folder: swapped in when complete -----------------------------------------------------
 
 

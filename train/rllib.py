@@ -215,8 +215,17 @@ def make_config(args: Args, num_env_runners: int | None = None) -> Any:
 
 
 def init_ray(args: Args) -> dict[str, Any]:
-    """Join ``--address`` / ``RAY_ADDRESS``, or start a local Ray; the cluster's resources."""
+    """Join ``--address`` / ``RAY_ADDRESS``, or start a local Ray; the cluster's resources.
+
+    Ray's core replaces the SIGTERM handler with one that aborts the process; the handler in
+    place before (:func:`posc_env.cli.main`'s, which unwinds the run, so that ``ray.shutdown``
+    and the run folder's cleanup happen) is put back.
+    """
+    import signal
+
     import ray
+
+    handler = signal.getsignal(signal.SIGTERM)
 
     address = args.address or os.environ.get("RAY_ADDRESS") or None
     kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False}
@@ -228,6 +237,8 @@ def init_ray(args: Args) -> dict[str, Any]:
     path = os.pathsep.join(p for p in (repo, os.environ.get("PYTHONPATH", "")) if p)
     kwargs["runtime_env"] = {"env_vars": {"PYTHONPATH": path}}
     ray.init(address=address, **kwargs)
+    if callable(handler):
+        signal.signal(signal.SIGTERM, handler)
     return {"address": address or "local", "nodes": len(ray.nodes())}
 
 
