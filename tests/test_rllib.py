@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import os
+import secrets
 import socket
 from pathlib import Path
 
@@ -52,6 +53,11 @@ def test_train_rllib_on_a_two_node_cluster(rllib_python, tmp_path):
         "RAY_USAGE_STATS_ENABLED": "0",
         "PYTHONPATH": str(REPO),
         "OMP_NUM_THREADS": "1",
+        # Ray >= 2.52 authenticates with a shared token when RAY_AUTH_MODE=token, and newer
+        # releases may require it ("Token authentication is enabled but no authentication token
+        # was found"): one fresh token for every node and the driver, as the README says.
+        "RAY_AUTH_MODE": "token",
+        "RAY_AUTH_TOKEN": secrets.token_hex(32),
     }
     node = ["--num-cpus=1", "--object-store-memory=100000000", "--disable-usage-stats"]
     save = tmp_path / "run"
