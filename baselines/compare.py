@@ -68,6 +68,7 @@ from posc_env.errors import ValidationError
 from posc_env.evaluation import metrics
 from posc_env.files import atomic_write, atomic_write_text, inside
 from posc_env.policies import CONSENSUS_GAIN, ConsensusPolicy, ZeroPolicy
+from posc_env.rl.checkpoint import read_json
 
 PROG = "python -m baselines.compare"
 REPO = Path(__file__).resolve().parent.parent
@@ -338,7 +339,7 @@ def rl_entries(ckpt_root: Path, seeds: int, env: dict[str, Any]) -> list[Entry]:
                     f"--seed {s} {' '.join(learner.args)}{' ' if learner.args else ''}"
                     f"--save-dir {folder}` or run `python -m baselines.compare --retrain`"
                 )
-            cfg = json.loads((folder / "config.json").read_text())
+            cfg = read_json(folder / "config.json")
             if not same_env(cfg["env"], env):
                 raise ValidationError(
                     f"checkpoint {folder} was trained on env {cfg['env']}; the benchmark "
@@ -428,7 +429,7 @@ def train_all(
                     f"training failed ({' '.join(cmd[1:])}): exit {done.returncode}"
                     + (f": {tail[0]}" if tail else "")
                 )
-            cfg = json.loads((folder / "config.json").read_text())
+            cfg = read_json(folder / "config.json")
             walls[f"{learner.key}_s{s}"] = cfg["wall_time_s"]
     return walls
 
@@ -883,7 +884,7 @@ def run(args: Args) -> dict[str, Any]:
         for learner in LEARNERS:
             for s in range(args.train_seeds):
                 name = f"{learner.key}_s{s}"
-                cfg = json.loads((ckpt_root / name / "config.json").read_text())
+                cfg = read_json(ckpt_root / name / "config.json")
                 checkpoints[name] = {
                     k: cfg.get(k)
                     for k in ("command", "git", "total_timesteps", "wall_time_s", "fps")

@@ -20,6 +20,7 @@ from __future__ import annotations
 import contextlib
 import os
 import re
+import stat
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -106,6 +107,7 @@ def atomic_write(path: str | os.PathLike[str], mode: str = "w", **kwargs: Any) -
         kwargs.setdefault("encoding", "utf-8")
     fd, tmp = _temp_in(folder, target.name)
     try:
+        os.chmod(tmp, _mode_for(target))  # mkstemp makes 0600; keep what open() would give
         with os.fdopen(fd, mode, **kwargs) as f:
             yield f
             f.flush()
@@ -139,6 +141,26 @@ def _temp_in(folder: Path, name: str) -> tuple[int, str]:
         return tempfile.mkstemp(prefix=f".{name}.", suffix=".tmp", dir=folder)
     except OSError as exc:
         raise OSError(exc.errno, f"cannot write {folder / name}: {exc.strerror or exc}") from exc
+
+
+def _mode_for(target: Path) -> int:
+    """The existing file's permission bits, else ``0o666`` less the process's umask."""
+    try:
+        return stat.S_IMODE(target.stat().st_mode)
+    except OSError:
+        return 0o666 & ~_umask()
+
+
+def _umask() -> int:
+    """The process's umask, read without changing it (Linux), else the usual 0o022."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
+    return 0o022
 
 
 def _fsync_dir(folder: Path) -> None:

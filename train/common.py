@@ -279,8 +279,15 @@ def save_run(
 
 
 def write_config(folder: Path, config: dict[str, Any]) -> None:
-    """``folder/config.json``, written atomically."""
-    atomic_write_text(inside(folder, "config.json"), json.dumps(config, indent=2) + "\n")
+    """``folder/config.json``, written atomically, with the ``scenario`` record of the env it
+    trained on (:func:`posc_env.rl.checkpoint.save_config`: loading it against another scenario
+    is refused); ``config`` gains that record too."""
+    from posc_env.rl.checkpoint import save_config
+
+    if "env" in config:
+        config.update(save_config(folder, config))
+    else:
+        atomic_write_text(inside(folder, "config.json"), json.dumps(config, indent=2) + "\n")
 
 
 def provenance(args: Any, algo: str, argv: Any, total: int, wall: float) -> dict[str, Any]:

@@ -49,6 +49,7 @@ from posc_env import cli
 from posc_env.errors import ValidationError
 from posc_env.evaluation import metrics
 from posc_env.files import atomic_write, atomic_write_text, inside
+from posc_env.rl.checkpoint import read_json
 from posc_env.threads import limit_blas_threads
 from posc_env.validation import check_choice
 from train import common
@@ -511,7 +512,7 @@ def score_checkpoints(args: Args, folders: list[str]) -> dict[str, float]:
     env = common.resolved_env(script(args.algo).Args())
     out = {}
     for folder in folders:
-        cfg = json.loads((Path(folder) / "config.json").read_text())
+        cfg = read_json(Path(folder) / "config.json")
         load = load_residual if cfg.get("args", {}).get("residual") else load_checkpoint
         value, per = objective(
             lambda e, f=folder, load=load: load(f, e), env, args.eval_episodes, args.eval_seed
