@@ -522,6 +522,12 @@ def sampled_gains(
     # scales the gain by 1 / (alpha beta) and leaves the optimal K1 and L C unchanged.
     alpha, beta = _unit(s["J0"]), _unit(agent.C)
     J0, C = s["J0"] / alpha, agent.C / beta
+    # ... and of the gain itself: a solver resolves g only to its absolute tolerance, so a loop
+    # whose gain is 0.005 in these units is solved again with J0 scaled to bring it near 1.
+    probe = _state_lmi(Ad, Bd, J0, C, None, margin, name, h, slack)[1] if J0.size else 1.0
+    if probe > 0 and _unit(np.array([probe])) != 1.0:
+        alpha *= _unit(np.array([probe]))
+        J0 = s["J0"] / alpha
     if not output:
         K1, gam_syn = _state_lmi(Ad, Bd, J0, C, None, margin, name, h, slack)
         gam_syn *= alpha * beta
