@@ -49,3 +49,18 @@ def test_continuous_design_builds_at_every_scale(c, d, feedback):
     g = design(_scalar(c, d), feedback=feedback, gamma=float("inf")).agents["agent_1"]
     np.testing.assert_allclose(g.K1, [[-1.0]])
     assert g.certificate.l2_gain > 0
+
+
+@pytest.mark.parametrize("feedback", ["state", "output"])
+def test_structurally_zero_gain_designs(feedback):
+    """d enters x3, e reads x2, and x3 never reaches x2: the gain is 0 whatever K1. Minimising
+    it used to stall the solver ("solver status user_limit", the suite's random-32 agent_5)."""
+    A = [[-1.51631571, 0.0, 0.42201568], [0.0, -1.32417755, 0.0], [0.0, 0.90053905, -2.14442412]]
+    base = scenarios.paper()
+    agents = [
+        Agent(a.name, A, [[0.0], [1.97125301], [0.0]], [[0.0, 1.9958149, 0.0]], [[0], [0], [0.645]])
+        for a in base.agents
+    ]
+    d = design(base.replace(agents=agents), feedback=feedback, dt=0.4, gamma=float("inf"))
+    g = d.agents["agent_1"]
+    assert g.certificate.l2_gain < 1e-9 and g.certificate.margins["step_slack"] >= 1e-3 * (1 - 1e-9)

@@ -521,21 +521,31 @@ def sampled_gains(
     # Units of d and e: the programs see J0 / alpha and C / beta (powers of two, exact), which
     # scales the gain by 1 / (alpha beta) and leaves the optimal K1 and L C unchanged.
     alpha, beta = _unit(s["J0"]), _unit(agent.C)
-    J0, C = s["J0"] / alpha, agent.C / beta
+    C = agent.C / beta
+    probe = _state_lmi(Ad, Bd, s["J0"] / alpha, C, None, margin, name, h, slack)
     # ... and of the gain itself: a solver resolves g only to its absolute tolerance, so a loop
-    # whose gain is 0.005 in these units is solved again with J0 scaled to bring it near 1.
-    probe = _state_lmi(Ad, Bd, J0, C, None, margin, name, h, slack)[1] if J0.size else 1.0
-    if probe > 0 and _unit(np.array([probe])) != 1.0:
-        alpha *= _unit(np.array([probe]))
-        J0 = s["J0"] / alpha
-    if not output:
-        K1, gam_syn = _state_lmi(Ad, Bd, J0, C, None, margin, name, h, slack)
-        gam_syn *= alpha * beta
-        L = None
-    else:
-        K1, Ln = _output_design(agent, pattern, h, margin, slack, J0, C)
-        L = Ln / beta  # L C = Ln (C / beta)
-        gam_syn = None
+    # whose gain is 0.005 in these units is solved again with J0 scaled to bring it near 1 (by
+    # at most 2^20 either way; a gain below 1e-6 is left alone). Should that program stall, the
+    # design stays in the first units.
+    f = float(np.clip(_unit(np.array([probe[1]])), 2.0**-20, 2.0**20)) if probe[1] > 1e-6 else 1.0
+    L: Array | None = None
+    gam_syn: float | None = None
+    for a in dict.fromkeys([alpha * f, alpha]):
+        try:
+            if not output:
+                K1, g_n = (
+                    probe
+                    if a == alpha
+                    else _state_lmi(Ad, Bd, s["J0"] / a, C, None, margin, name, h, slack)
+                )
+                gam_syn = g_n * a * beta
+            else:
+                K1, Ln = _output_design(agent, pattern, h, margin, slack, s["J0"] / a, C)
+                L = Ln / beta  # L C = Ln (C / beta)
+            break
+        except DesignError:
+            if a == alpha:
+                raise
     K1 = -canonical(-K1) + 0.0
     if L is not None:
         L = canonical(L)
@@ -683,6 +693,7 @@ def _state_lmi(
         q1 >= Q_MIN,
         q1 <= 1 / Q_MIN,
         g <= 1e8,
+        g >= 1e-12,  # a loop whose d -> e gain is structurally 0 would leave g's optimum degenerate
     ]
     prob = cp.Problem(cp.Minimize(g), cons)
     status = solve(prob)
