@@ -420,6 +420,12 @@ def _wait_for(what, check, proc):
         time.sleep(0.05)
 
 
+def _default_sigint() -> None:
+    """In the child: SIGINT at its default. A test run in the background (``cmd &``, nohup)
+    inherits SIGINT ignored, and Python then leaves it ignored: the SIGINT cases would hang."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT, signal.SIGKILL])
 def test_a_kill_during_a_retrain_keeps_the_previous_checkpoint(sig, tmp_path):
     folder = tmp_path / "ckpt"
@@ -437,7 +443,7 @@ def test_a_kill_during_a_retrain_keeps_the_previous_checkpoint(sig, tmp_path):
         "100000000",
     ]
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)  # fmt: skip
+                            text=True, preexec_fn=_default_sigint)  # fmt: skip
     staging = folder.with_name(f"{folder.name}{common.STAGING}{proc.pid}")
     _wait_for("training", lambda: (staging / "progress.csv").is_file(), proc)
     time.sleep(random.Random(int(sig)).uniform(0.0, 1.0))  # some moment of the training
@@ -502,6 +508,7 @@ def test_children_end_with_their_parent(sig, tmp_path):
     proc = subprocess.Popen(
         [sys.executable, "-c", PARENT, str(where), CHILD, str(pidfile)],
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        preexec_fn=_default_sigint,
     )  # fmt: skip
     _wait_for("the child", lambda: pidfile.is_file() and pidfile.read_text(), proc)
     child = int(pidfile.read_text())

@@ -278,14 +278,16 @@ def save_run(
     return config
 
 
-def write_config(folder: Path, config: dict[str, Any]) -> None:
+def write_config(folder: Path, config: dict[str, Any], env: dict[str, Any] | None = None) -> None:
     """``folder/config.json``, written atomically, with the ``scenario`` record of the env it
     trained on (:func:`posc_env.rl.checkpoint.save_config`: loading it against another scenario
-    is refused); ``config`` gains that record too."""
+    is refused); ``config`` gains that record too. ``env``: the ``parallel_env`` arguments of
+    that env when ``config["env"]`` is not one (RLlib's env config, with its policy grouping
+    and its ``"mixed"`` disturbance)."""
     from posc_env.rl.checkpoint import save_config
 
     if "env" in config:
-        config.update(save_config(folder, config))
+        config.update(save_config(folder, config, env))
     else:
         atomic_write_text(inside(folder, "config.json"), json.dumps(config, indent=2) + "\n")
 

@@ -339,7 +339,7 @@ def _train(args: Args, argv: list[str], run: str, folder: common.RunFolder) -> d
             ),
             "wall_time_s": round(wall, 2),
         }
-        common.write_config(save_dir, config)
+        common.write_config(save_dir, config, common.env_kwargs(args))
         algo.stop()
         return config
     finally:

@@ -343,12 +343,19 @@ def check_scenario(cfg: Mapping[str, Any], cfg_file: Path, scenario: Any) -> Non
 # --- writes ------------------------------------------------------------------------------
 
 
-def save_config(folder: str | os.PathLike[str], config: Mapping[str, Any]) -> dict[str, Any]:
+def save_config(
+    folder: str | os.PathLike[str],
+    config: Mapping[str, Any],
+    env_kwargs: Mapping[str, Any] | None = None,
+) -> dict[str, Any]:
     """Write ``config`` as ``folder/config.json``, atomically, with the ``scenario`` record of
-    the env that ``config["env"]`` builds (:func:`scenario_record`) added; return it."""
+    the env that ``config["env"]`` (or ``env_kwargs``, the ``parallel_env`` arguments when
+    ``config["env"]`` holds more, as RLlib's env config does) builds (:func:`scenario_record`)
+    added; return it."""
     from posc_env import parallel_env
 
     cfg = dict(config)
-    cfg["scenario"] = scenario_record(parallel_env(**cfg["env"]).unwrapped.scenario)
+    kwargs = cfg["env"] if env_kwargs is None else env_kwargs
+    cfg["scenario"] = scenario_record(parallel_env(**kwargs).unwrapped.scenario)
     atomic_write_text(inside(folder, "config.json"), json.dumps(cfg, indent=2) + "\n")
     return cfg
