@@ -60,18 +60,25 @@ Lyapunov matrices suffice in the bounded-real lemma of a positive system: Tanaka
    (solved by :func:`~posc_env.control.regulator.solve_regulator` as the Metzler system
    ``(Ad - I) X + Bd U = X (e^{A0 h} - I)``), so that ``xtilde = x - X w_av`` has the origin as
    equilibrium;
-2. the observer gain ``L`` (stored as ``K3``) by a linear program: ``Ad - L C >= 0`` and a
-   linear copositive Lyapunov function ``p^T xbar`` with ``p^T (Ad - L C) <= p^T - t 1^T``,
-   ``t`` maximal (``Z = diag(p) L`` makes both linear);
-3. ``K1 = Y Q2^{-1}`` from one LMI in diagonal ``Q1, Q2 > 0``, ``Y <= 0`` and ``g = gamma^2``:
-   the discrete bounded-real lemma of the whole loop in the coordinates ``(xtilde, xi - X w_av)``,
-   ``M = [[Ad, Bd K1], [L C, Ad - L C + Bd K1]]``, ``N = [J0; 0]``, ``C_cl = [C, 0]``, where
-   ``M Q`` is linear in ``(Q1, Q2, Y)``, with ``Ad Q2 + Bd Y >= 0`` entrywise (``Ad + Bd K1 >= 0``)
-   and ``g`` minimal (state feedback: ``M = Ad + Bd K1`` alone). ``K2 = U - K1 X >= 0``.
+2. the observer gain ``L >= 0`` (stored as ``K3``) by a linear program:
+   ``Ad - (1 + slack) L C >= 0`` and a linear copositive Lyapunov function ``p^T xbar`` with
+   ``p^T (Ad - L C) <= p^T - c^T`` (``Z = diag(p) L`` makes both linear);
+3. ``K1 = Y Q1^{-1}`` from one LMI in diagonal ``Q1 > 0``, ``Y <= 0`` and ``g = gamma^2``: the
+   discrete bounded-real lemma, ``M Q`` linear in ``(Q1, Y)``, with
+   ``Ad Q1 + (1 + slack) Bd Y >= 0`` entrywise and ``g`` minimal (state feedback:
+   ``M = Ad + Bd K1``; output feedback: descent steps on the whole loop, see
+   :func:`_output_design`). ``K2 = U - K1 X >= 0``.
 
-Then, as for the continuous design, everything is checked afresh in numpy by
-:func:`verify_sampled_gains`: the one-step matrix is nonnegative, the loop is Schur, and the
-exact ℓ2 gain ``||G(1)||_2`` of the whole loop (``d`` held over each sample) is at most gamma.
+The programs run in units where ``J0``, ``C`` and the loop's gain are near 1 (powers of two,
+exact), so that the problem's units and the solvers' absolute tolerances do not shape the
+design; the gains are then put in canonical form (:func:`canonical`). Every entry of the
+one-step matrix that a gain touches keeps a relative slack :data:`SLACK`.
+
+Then everything is checked afresh by :func:`verify_sampled_gains`, with every verdict decided in
+exact rational arithmetic (:mod:`posc_env.control.exact`): the one-step matrix is nonnegative
+(no tolerance), the loop is Schur (a proven linear Lyapunov vector), and a proven upper bound of
+the ℓ2 gain ``||G(1)||_2`` of the whole loop (``d`` held over each sample) is at most gamma.
+What the certificate covers is :data:`ERROR_MODEL`.
 
 How this relates to the paper: the structure is the paper's (regulator equations, ``-K1 >= 0``,
 ``K2 = U - K1 X``, observer error ``xbar``), with "Metzler" replaced by "nonnegative", "Hurwitz"
