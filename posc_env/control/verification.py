@@ -287,11 +287,12 @@ def verify_gains(
 
 def _proven_gain(agent: Agent, K1: Array, K3: Array | None) -> float:
     """The whole loop's zero-frequency gain, bounded from above in exact arithmetic
-    (:func:`~posc_env.control.exact.steady_gain_upper`); numpy's value where no proof holds
-    (a loop whose Metzler matrix sits within rounding of non-Metzler)."""
+    (:func:`~posc_env.control.exact.steady_gain_upper`) through the Metzler majorant
+    ``diag(A) + |offdiag(A)|``, ``|N|``, ``|C|`` (``|(-A)^{-1}| <= (-majorant)^{-1}``
+    entrywise; equal for a Metzler loop); numpy's value where no proof holds."""
     A, N, C = tracking_loop(agent, K1, K3)
-    Am = np.where(np.eye(A.shape[0], dtype=bool), A, np.maximum(A, 0.0))
-    upper = steady_gain_upper(Am, np.maximum(N, 0.0), np.maximum(C, 0.0), discrete=False)
+    Am = np.where(np.eye(A.shape[0], dtype=bool), A, np.abs(A))
+    upper = steady_gain_upper(Am, np.abs(N), np.abs(C), discrete=False)
     return zero_frequency_gain(A, N, C) if upper is None else upper
 
 
@@ -398,7 +399,7 @@ def _metzler_hurwitz(M: Array, label: str, key: str, name: str, margins: dict[st
     # Proof: v > 0 with Mm v < 0 in exact arithmetic, for the Metzler majorant Mm (diagonal
     # of M, |off-diagonal|), whose spectral abscissa bounds M's.
     Mm = np.where(np.eye(M.shape[0], dtype=bool), M, np.abs(M))
-    if decay <= METZLER_TOL * scale or linear_lyapunov(Mm, discrete=False) is None:
+    if linear_lyapunov(Mm, discrete=False) is None:
         raise DesignError(
             f"{name}: {label} must be Hurwitz; it has an eigenvalue with real part {-decay:.4g}"
         )
