@@ -15,7 +15,7 @@ import pytest
 import posc_env
 import posc_env.policies.reference as reference
 from posc_env import scenarios
-from posc_env.control import design
+from posc_env.control import design, published_design
 from posc_env.policies.reference import ReferencePolicy
 
 THRESHOLD = 1e-9
@@ -34,9 +34,12 @@ def _designs(sc):
     for dt in (0.4, 0.25):
         for fb in ("output", "state"):
             out.append((f"sampled-{fb}-{dt}", design(sc, feedback=fb, dt=dt), fb, dt))
-    cont = design(sc, feedback="state")
-    dt = 0.5 * min(cont.info["max_dt"].values())
-    out.append(("continuous-state", cont, "state", dt))
+    for label, cont in (
+        ("continuous-state", design(sc, feedback="state")),
+        ("published-state", published_design(sc, feedback="state")),
+    ):
+        dt = 0.5 * min(cont.info["max_dt"].values())  # inside the certified set of periods
+        out.append((label, cont, "state", dt))
     return out
 
 
