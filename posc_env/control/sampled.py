@@ -530,11 +530,18 @@ def sampled_gains(
     alpha, beta = _unit(s["J0"]), _unit(agent.C)
     C = agent.C / beta
     probe = _state_lmi(Ad, Bd, s["J0"] / alpha, C, None, margin, name, h, slack)
+    # structurally zero: below 1e-10 in these units (rounding residue of an exact 0)
+    zero = unit_circle_gain(*whole_loop(agent, pattern, h, probe[0])) < 1e-10 * alpha * beta
+    if zero:  # no K1 lets d reach e: the programs' optimum is a set; take its canonical point
+        probe = _state_lmi(Ad, Bd, s["J0"] / alpha, C, None, margin, name, h, slack, tie_break=True)
     # ... and of the gain itself: a solver resolves g only to its absolute tolerance, so a loop
     # whose gain is 0.005 in these units is solved again with J0 scaled to bring it near 1 (by
-    # at most 2^20 either way; a gain below 1e-6 is left alone). Should that program stall, the
+    # at most 2^20 either way; a gain below 1e-5, near the floor of g, counts as zero and is left
+    # alone: _state_lmi then picks its canonical point). Should that program stall, the
     # design stays in the first units.
-    f = float(np.clip(_unit(np.array([probe[1]])), 2.0**-20, 2.0**20)) if probe[1] > 1e-6 else 1.0
+    f = float(np.clip(_unit(np.array([probe[1]])), 2.0**-20, 2.0**20))
+    if zero or probe[1] <= 1e-5:
+        f = 1.0
     L: Array | None = None
     gam_syn: float | None = None
     for a in dict.fromkeys([alpha * f, alpha]):
@@ -547,7 +554,7 @@ def sampled_gains(
                 )
                 gam_syn = g_n * a * beta
             else:
-                K1, Ln = _output_design(agent, pattern, h, margin, slack, s["J0"] / a, C)
+                K1, Ln = _output_design(agent, pattern, h, margin, slack, s["J0"] / a, C, zero)
                 L = Ln / beta  # L C = Ln (C / beta)
             break
         except DesignError:
@@ -600,6 +607,7 @@ def _output_design(
     slack: float,
     J0: Array,
     C: Array,
+    tie_break: bool = False,
 ) -> tuple[Array, Array]:
     """Steps 2-3 for output feedback: separation, then observer LPs and coupled LMIs (descent).
 
@@ -628,7 +636,7 @@ def _output_design(
         return new < old * (1 - IMPROVE_TOL)
 
     # Start from separation: the state-feedback LMI and the observer LP for unit weights.
-    K1, _ = _state_lmi(Ad, Bd, J0, C, None, margin, agent.name, h, slack)
+    K1, _ = _state_lmi(Ad, Bd, J0, C, None, margin, agent.name, h, slack, tie_break=tie_break)
     L, _ = _observer_lp(Ad, C, J0, np.ones(n), agent.name, slack)
     best = exact(K1, L)
     for _ in range(ALTERNATIONS):
@@ -664,12 +672,14 @@ def _state_lmi(
     h: float,
     slack: float,
     ratio: Array | None = None,
+    tie_break: bool = False,
 ) -> tuple[Array, float]:
     """Step 3: ``K1 = Y Q1^{-1}`` and the level proved, from one LMI in diagonal ``Q1``.
 
     State feedback: ``M Q = Ad Q1 + Bd Y``. Output feedback with observer ``L``: the whole loop
     of :func:`whole_loop` with ``Q = diag(Q1, Q1 diag(ratio))`` (see :func:`_output_design`).
-    ``Ad Q1 + (1 + slack) Bd Y >= 0`` keeps the slack on ``Ad + Bd K1``.
+    ``Ad Q1 + (1 + slack) Bd Y >= 0`` keeps the slack on ``Ad + Bd K1``. ``tie_break``: the
+    gain is structurally zero; return the canonical point of the optimal set.
     """
     import cvxpy as cp
 
@@ -710,6 +720,15 @@ def _state_lmi(
             f"matrix and K1 <= 0 with Ad + (1 + {slack:g}) Bd K1 >= 0 make the sampled loop "
             f"Schur ({status})"
         )
+    if tie_break:
+        # The d -> e gain is structurally zero, so every feasible K1 attains it and the
+        # solver's pick would depend on its last bits. Canonical point: the least |(Y, q1)|
+        # (strictly convex, hence unique) among those at the level found.
+        level = float(g.value) * (1 + 1e-6) + 1e-12
+        tie = cp.Problem(cp.Minimize(cp.sum_squares(Y) + cp.sum_squares(q1)), [*cons, g <= level])
+        solve(tie)
+        if tie.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or Y.value is None:
+            solve(prob)  # pragma: no cover - the first point is feasible
     qs = np.asarray(q1.value, float)
     K1 = np.minimum(np.asarray(Y.value, float) / qs[None, :], 0.0)
     K1[np.abs(K1) < 1e-9 * max(1.0, float(np.abs(K1).max()))] = 0.0
