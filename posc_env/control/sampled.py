@@ -451,12 +451,18 @@ def whole_loop(
     ``N = [J0; J0]``, ``C_cl = [C, 0]``; state feedback ``(Ad + Bd K1, J0, C)``.
     """
     s = sampled_plant(agent, pattern, h)
-    Ad, Bd, J0, C = s["Ad"], s["Bd"], s["J0"], agent.C
+    return loop_matrices(s["Ad"], s["Bd"], s["J0"], agent.C, K1, K3)
+
+
+def loop_matrices(
+    Ad: Array, Bd: Array, J0: Array, C: Array, K1: Any, K3: Any = None
+) -> tuple[Array, Array, Array]:
+    """:func:`whole_loop` from the sampled plant's matrices (in any units of ``J0`` and ``C``)."""
     K1 = np.asarray(K1, float)
     M1 = Ad + Bd @ K1
     if K3 is None:
         return M1, J0, C.copy()
-    n = agent.n
+    n = Ad.shape[0]
     M = np.block([[M1, -Bd @ K1], [np.zeros((n, n)), Ad - np.asarray(K3, float) @ C]])
     return M, np.vstack([J0, J0]), np.hstack([C, np.zeros_like(C)])
 
@@ -554,7 +560,8 @@ def sampled_gains(
                 )
                 gam_syn = g_n * a * beta
             else:
-                K1, Ln = _output_design(agent, pattern, h, margin, slack, s["J0"] / a, C, zero)
+                start = probe[0] if a == alpha else None  # the probe is that separation K1
+                K1, Ln = _output_design(agent, pattern, h, margin, slack, s["J0"] / a, C, start)
                 L = Ln / beta  # L C = Ln (C / beta)
             break
         except DesignError:
@@ -607,7 +614,7 @@ def _output_design(
     slack: float,
     J0: Array,
     C: Array,
-    tie_break: bool = False,
+    start: Array | None = None,
 ) -> tuple[Array, Array]:
     """Steps 2-3 for output feedback: separation, then observer LPs and coupled LMIs (descent).
 
@@ -616,15 +623,14 @@ def _output_design(
     [0, (Ad - L C) Q1 D]]``. A step is kept only when the exact gain at ``z = 1`` falls by more
     than :data:`IMPROVE_TOL` (relative), so that rounding never decides between two designs.
     ``J0`` and ``C`` come in the units of :func:`sampled_gains` (the returned ``L`` is for that
-    ``C``).
+    ``C``); ``start``: the state-feedback LMI's ``K1`` in those units, when already solved.
     """
     s = sampled_plant(agent, pattern, h)
     Ad, Bd = s["Ad"], s["Bd"]
     n = agent.n
 
     def loop(K1: Array, L: Array) -> tuple[Array, Array, Array]:
-        M = np.block([[Ad + Bd @ K1, -Bd @ K1], [np.zeros((n, n)), Ad - L @ C]])
-        return M, np.vstack([J0, J0]), np.hstack([C, np.zeros_like(C)])
+        return loop_matrices(Ad, Bd, J0, C, K1, L)
 
     def exact(K1: Array, L: Array) -> float:
         M, N, Ccl = loop(K1, L)
@@ -636,7 +642,11 @@ def _output_design(
         return new < old * (1 - IMPROVE_TOL)
 
     # Start from separation: the state-feedback LMI and the observer LP for unit weights.
-    K1, _ = _state_lmi(Ad, Bd, J0, C, None, margin, agent.name, h, slack, tie_break=tie_break)
+    K1 = (
+        start
+        if start is not None
+        else _state_lmi(Ad, Bd, J0, C, None, margin, agent.name, h, slack)[0]
+    )
     L, _ = _observer_lp(Ad, C, J0, np.ones(n), agent.name, slack)
     best = exact(K1, L)
     for _ in range(ALTERNATIONS):
