@@ -44,6 +44,7 @@ import subprocess
 import sys
 import tempfile
 import textwrap
+import threading
 import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -530,6 +531,7 @@ class Children:
         self.grace = grace
         self.folder: Path | None = None
         self._guardian: subprocess.Popen | None = None
+        self._lock = threading.Lock()  # run() may be called from several threads
 
     def __enter__(self) -> Children:
         if self.temp_prefix is not None:
@@ -555,7 +557,7 @@ class Children:
 
     def _tell(self, line: str) -> None:
         if self._guardian is not None:
-            with contextlib.suppress(OSError):
+            with self._lock, contextlib.suppress(OSError):
                 self._guardian.stdin.write(line + "\n")  # type: ignore[union-attr]
                 self._guardian.stdin.flush()  # type: ignore[union-attr]
 
