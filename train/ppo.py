@@ -64,9 +64,11 @@ class Args(common.EnvArgs):
     action_scale: float = common.ACTION_SCALE
     """input magnitude that the action 1.0 stands for (u_i = action_scale * a_i)"""
     residual: bool = False
-    """residual RL: the action is a correction to the certified reference controller (state
-    feedback, sampled design), u_i = shield(u_ref,i + residual_scale * a_i) (posc_env.rl.residual;
-    the benchmark loads checkpoints/residual_s<seed>)"""
+    """residual RL: the action is a correction to the certified reference controller (sampled
+    design), u_i = shield(u_ref,i + residual_scale * a_i) with state feedback; with
+    --observation output the output-feedback design and a one-sided correction
+    u_ref,i + residual_scale * max(a_i, 0) (posc_env.rl.residual; the benchmark loads
+    checkpoints/residual_s<seed>)"""
     residual_scale: float = 2.0
     """with --residual: input magnitude that the correction 1.0 stands for (replaces
     action_scale; 2 = 10 % of action_scale, the reference's largest input is 14.1)"""

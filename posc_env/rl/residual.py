@@ -1,6 +1,6 @@
 """Residual RL on the certified controller: a learned correction added to the reference input.
 
-The applied input of agent i is the shield's projection of
+With state observations the applied input of agent i is the shield's projection of
 
     u_i = u_ref,i(obs) + residual_scale * a_i,
 
@@ -12,6 +12,18 @@ the next sampled state nonnegative for every nonnegative disturbance), applied b
 itself at the observed states (:meth:`ResidualController.observed_state`) with the model's
 matrices, so the same policy runs on any env of its layout. A learner that outputs 0 is the
 reference controller.
+
+With output observations (``observation="output"``: the agents see y_i, not x_i) the shield has
+no state to project at, and the learner must not see one. The reference is then the output
+feedback design ``design(scenario, "output", dt=env.dt)`` and the correction only adds input:
+
+    u_i = u_ref,i(obs) + min(residual_scale * max(a_i, 0), room_i),
+
+``room_i = max(0, bound - u_ref,i)`` the headroom to the input box. The certificate keeps the
+next state of the reference loop nonnegative from every nonnegative state, and the correction
+adds ``Gamma_i delta_i >= 0`` to it (``Gamma_i = int_0^dt e^{A_i s} ds B_i >= 0`` for a positive
+system), so the sum stays nonnegative without reading the state: the price is a one-sided
+correction (the learner can raise the reference's input, never lower it).
 
 - :class:`ResidualController` -- ``(observations, corrections) -> shielded inputs``;
 - :class:`ResidualEnv` -- the ParallelEnv wrapper the learner trains on (its actions are the
@@ -39,11 +51,19 @@ __all__ = ["ResidualController", "ResidualEnv", "ResidualPolicy", "load_residual
 FLOAT32_ROUNDING = 2.0**-23
 
 
+def feedback_of(env: Any) -> str:
+    """The reference's feedback for ``env``: ``"state"`` when it observes states, else
+    ``"output"`` (the residual then only adds input; module docstring)."""
+    return "state" if env.unwrapped.observation == "state" else "output"
+
+
 def reference_design(env: Any) -> Any:
-    """``design(env.scenario, feedback="state", dt=env.dt)``: the certified sampled design."""
+    """``design(env.scenario, feedback, dt=env.dt)``: the certified sampled design, with the
+    feedback the env's observations allow (:func:`feedback_of`)."""
     from posc_env.control import design
 
-    return design(env.unwrapped.scenario, feedback="state", dt=env.unwrapped.dt)
+    base = env.unwrapped
+    return design(base.scenario, feedback=feedback_of(base), dt=base.dt)
 
 
 class ResidualController:
@@ -51,12 +71,13 @@ class ResidualController:
 
     The shield projects with the states the agents observe (``observation="state"``: x_i is
     part of each observation) and the matrices of ``env``'s model: built on the nominal env, a
-    policy keeps its nominal model on perturbed plants, as the reference's design does.
+    policy keeps its nominal model on perturbed plants, as the reference's design does. With
+    output observations the correction is one-sided instead (module docstring).
 
     Parameters
     ----------
     env : ParallelEnv of posc_env
-        The model (bare or wrapped); state observations, ``reference="generator"``.
+        The model (bare or wrapped); ``reference="generator"``.
     design : Design, optional
         The reference gains (default :func:`reference_design`, computed here).
     """
@@ -66,14 +87,19 @@ class ResidualController:
 
         self.env = check_parallel_env(env, "ResidualController")
         base = env.unwrapped
+        self.feedback = feedback_of(base)
         self.reference = ReferencePolicy(
-            base, gains=design if design is not None else reference_design(base), feedback="state"
+            base,
+            gains=design if design is not None else reference_design(base),
+            feedback=self.feedback,
         )
         self.shield = PositivityShield(base.engine, base.dt, base.action_bound)
+        self._bound = float(base.action_bound)
         self._scale = float(base.action_scale)  # the env's u = scale * a (1: v0's inputs)
         self._start = base.engine.u_start
         self.agents = list(base.possible_agents)
-        self._x = {a: base.observation_layout(a)["x"] for a in self.agents}
+        if self.feedback == "state":
+            self._x = {a: base.observation_layout(a)["x"] for a in self.agents}
 
     def reset(self) -> None:
         self.reference.reset()
@@ -88,7 +114,23 @@ class ResidualController:
     def __call__(self, observations: dict[str, Any], corrections: dict[str, Any]) -> dict:
         """The shielded actions ``proj(a_ref(observations) + corrections)``, by agent, in the
         env's action units (the projection itself acts on the inputs ``u = scale * a``)."""
+        return self.act(observations, corrections)[1]
+
+    def act(
+        self, observations: dict[str, Any], corrections: dict[str, Any]
+    ) -> tuple[dict[str, Array], dict[str, Array]]:
+        """The reference's actions and the applied ones, by agent, for one step: the reference
+        is called once (with output feedback it advances its observer, fed the reference's own
+        input, so that observer and plant stay in the certified positive loop)."""
         a_ref = self.reference(observations)
+        if self.feedback == "output":  # one-sided: only ever adds input, within the box
+            out = {}
+            for k in self.agents:
+                ref = np.asarray(a_ref[k], float)
+                room = np.maximum(0.0, self._bound / self._scale - ref)
+                up = np.minimum(np.maximum(np.asarray(corrections[k], float), 0.0), room)
+                out[k] = ref + up
+            return a_ref, out
         a = np.concatenate(
             [np.asarray(a_ref[k], float) + np.asarray(corrections[k], float) for k in self.agents]
         )
@@ -96,7 +138,7 @@ class ResidualController:
         u = self._scale * a.reshape(-1, 1)
         safe = self.shield.project(x.reshape(-1, 1), u).u[:, 0] / self._scale
         s = self._start
-        return {a: safe[s[i] : s[i + 1]] for i, a in enumerate(self.agents)}
+        return a_ref, {a: safe[s[i] : s[i + 1]] for i, a in enumerate(self.agents)}
 
 
 class ResidualEnv(BaseParallelWrapper):
@@ -140,8 +182,7 @@ class ResidualEnv(BaseParallelWrapper):
         missing = [a for a in self.agents if a not in actions]
         if missing:
             raise ValidationError(f"ResidualEnv: no action for agent(s) {missing}")
-        ref = self.controller.reference(self._obs)
-        applied = self.controller(self._obs, actions)
+        ref, applied = self.controller.act(self._obs, actions)
         obs, rewards, terms, truncs, infos = self.env.step(applied)
         for a in infos:
             infos[a].update(reference_action=ref[a], applied_action=applied[a])

@@ -137,3 +137,47 @@ def test_errors(tmp_path):
         train(tmp_path, "--mode", "independent")
     with pytest.raises(ValidationError, match="--vector-env true is not supported"):
         train(tmp_path, "--vector-env", "true")
+
+
+OUTPUT_ENV = {**ENV, "observation": "output", "max_cycles": 40}
+
+
+def test_output_residual_is_the_output_reference_plus_a_one_sided_correction():
+    """Output observations: the output-feedback design, and a correction that only adds input,
+    up to the box; a negative correction is the reference itself."""
+    env = posc_env.parallel_env(**OUTPUT_ENV)
+    ctl = ResidualController(env)
+    assert ctl.feedback == "output"
+    ref = ReferencePolicy(env, gains=reference_design(env), feedback="output")
+    obs, _ = env.reset(seed=3)
+    u_ref = ref(obs)
+
+    def first(value):  # the reference is stateful: each call from a fresh start
+        ctl.reset()
+        return ctl(obs, {a: np.array([value]) for a in env.agents})
+
+    down, up, huge = first(-5.0), first(2.5), first(1e6)
+    for a in env.agents:
+        np.testing.assert_array_equal(down[a], u_ref[a])
+        np.testing.assert_array_equal(up[a], u_ref[a] + 2.5)
+        np.testing.assert_array_equal(huge[a], np.maximum(u_ref[a], env.action_bound))
+
+
+def test_output_residual_keeps_every_state_nonnegative_without_reading_it():
+    """Random upward corrections from a start the float32 observations cannot hold exactly:
+    the certificate and Gamma >= 0 keep x >= 0 at every step, and the policy never saw x."""
+    env = ResidualEnv(posc_env.parallel_env(**OUTPUT_ENV))
+    rng = np.random.default_rng(7)
+    env.reset(seed=5)  # for the state sizes
+    start = {a: rng.uniform(0.1, 3.0, len(env.unwrapped.agent_state(a))) / 3.0
+             for a in env.possible_agents}  # fmt: skip
+    start[env.possible_agents[0]][0] = 0.0  # a component on the boundary
+    env.reset(seed=5, options={"x0": start})
+    lowest = np.inf
+    while env.agents:
+        corr = {a: rng.uniform(-3.0, 6.0, 1) for a in env.agents}
+        _, _, _, _, infos = env.step(corr)
+        lowest = min(lowest, stacked_state(env).min())
+        for a in env.agents:
+            assert np.all(infos[a]["applied_action"] >= infos[a]["reference_action"])
+    assert lowest >= 0.0
