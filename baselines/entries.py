@@ -10,7 +10,7 @@ also inside the positivity shield where the learner asks for it. ``python -m bas
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -179,32 +179,77 @@ def sampled_design(env: Any, feedback: str) -> Any:
 def rl_entries(ckpt_root: Path, seeds: int, env: dict[str, Any]) -> list[Entry]:
     """The RL rows of :data:`LEARNERS` from ``ckpt_root/<key>_s<seed>``, each checked to be
     trained on ``env``; then the same policies inside the shield."""
-    out = []
-    for learner in LEARNERS:
-        load = learner.loader()
-        builds = []
-        for s in range(seeds):
-            folder = ckpt_root / f"{learner.key}_s{s}"
-            if not (folder / "config.json").is_file():
-                raise ValidationError(
-                    f"checkpoint {folder} not found; train it with `python -m {learner.script} "
-                    f"--seed {s} {' '.join(learner.args)}{' ' if learner.args else ''}"
-                    f"--save-dir {folder}` or run `python -m baselines.compare --retrain`"
-                )
-            cfg = read_json(folder / "config.json")
-            if not same_env(cfg["env"], env):
-                raise ValidationError(
-                    f"checkpoint {folder} was trained on env {cfg['env']}; the benchmark "
-                    f"evaluates on {env}"
-                )
-            builds.append((s, lambda env, f=folder, load=load: load(f, env)))
-        out.append(Entry(learner.key, learner.label(len(builds)), "rl", builds))
+    out = [
+        Entry(
+            learner.key, learner.label(seeds), "rl", learner_builds(learner, ckpt_root, seeds, env)
+        )
+        for learner in LEARNERS
+    ]
     for learner, e in zip(LEARNERS, list(out), strict=True):
         if not learner.shield:
             continue
         label = learner.label(len(e.build), shield=True)
         out.append(Entry(f"{learner.key}_shield", label, "rl", e.build, shield=True))
     return out
+
+
+def learner_builds(learner: Learner, root: Path, seeds: int, env: dict[str, Any]) -> list:
+    """``(seed, env -> policy)`` for the checkpoints ``root/<key>_s<seed>`` of ``learner``,
+    each checked to exist and to be trained on ``env``."""
+    load = learner.loader()
+    builds = []
+    for s in range(seeds):
+        folder = root / f"{learner.key}_s{s}"
+        if not (folder / "config.json").is_file():
+            raise ValidationError(
+                f"checkpoint {folder} not found; train it with `python -m {learner.script} "
+                f"--seed {s} {' '.join(learner.args)}{' ' if learner.args else ''}"
+                f"--save-dir {folder}` or run `python -m baselines.compare --retrain`"
+            )
+        cfg = read_json(folder / "config.json")
+        if not same_env(cfg["env"], env):
+            raise ValidationError(
+                f"checkpoint {folder} was trained on env {cfg['env']}; the benchmark "
+                f"evaluates on {env}"
+            )
+        builds.append((s, lambda env, f=folder, load=load: load(f, env)))
+    return builds
+
+
+def task_entries(
+    entries: list[Entry], ckpt_root: Path, seeds: int, task: str, env: dict[str, Any]
+) -> tuple[list[Entry], dict[str, str]]:
+    """``entries`` for the suite task ``task`` (env config ``env``): each RL row (and its
+    shielded twin) reads ``ckpt_root/<task>/<key>_s<seed>`` where those checkpoints exist
+    (trained on the task by ``python -m train.tasks``), else keeps its own (bench-v0's); and
+    the folder each RL row reads, by key."""
+    own = ckpt_root / task
+    trained = {k: v for k, v in env.items() if k != "disturbance"}
+    by_key = {learner.key: learner for learner in LEARNERS}
+    out, where = [], {}
+    for e in entries:
+        learner = by_key.get(e.key.removesuffix("_shield")) if e.kind == "rl" else None
+        if learner is None:
+            out.append(e)
+            continue
+        if all((own / f"{learner.key}_s{s}" / "config.json").is_file() for s in range(seeds)):
+            e = replace(e, build=learner_builds(learner, own, seeds, trained))
+            where[e.key] = str(own)
+        else:
+            where[e.key] = str(ckpt_root)
+        out.append(e)
+    return out, where
+
+
+#: Learners that have no row on a task, by learner key and task, with the reason (the suite's
+#: "n/a" says it; ``python -m train.tasks`` does not train them there).
+LEFT_OUT: dict[str, dict[str, str]] = {
+    "ppo_ind": {
+        t: "independent learners are one SB3 model per agent: on this scenario that is "
+        f"{t.split('-')[1]} models acting in every step and stored in every checkpoint"
+        for t in ("random-32", "random-128")
+    },
+}
 
 
 def same_env(trained: dict[str, Any], bench: dict[str, Any]) -> bool:

@@ -41,7 +41,15 @@ from typing import Any
 
 import numpy as np
 
-from baselines.entries import SHIPPED, Entry, all_entries, env_config, oracle_entry
+from baselines.entries import (
+    LEFT_OUT,
+    SHIPPED,
+    Entry,
+    all_entries,
+    env_config,
+    oracle_entry,
+    task_entries,
+)
 from baselines.evaluate import bench_env, run_episode, shielded
 from baselines.report import (  # noqa: F401 (aggregate_table, NO_ORACLE: this module's API too)
     MACHINE_ARGS,
@@ -69,7 +77,8 @@ ANCHOR = "reference_{}_sampled"
 #: Why an RL row is n/a (``load_checkpoint`` refused the task's layout; its message lists it).
 RL_NA = (
     "the checkpoints were trained on bench-v0 (the paper's 8 agents, observation='state'); "
-    "this task's observation layout differs, and load_checkpoint refuses it"
+    "this task's observation layout differs, and load_checkpoint refuses it (train the task's "
+    "own with `python -m train.tasks --task <task> --save-root checkpoints`)"
 )
 #: The cost-ratio thresholds of the performance profiles (1: the anchor).
 TAUS = np.linspace(0.0, 2.0, 81)
@@ -81,9 +90,12 @@ def layout_key(env: dict[str, Any]) -> tuple:
     return tuple(repr(env.get(k)) for k in LAYOUT_KEYS)
 
 
-def build_policies(entries: list[Entry], env: dict[str, Any]) -> dict[str, dict[int, Any] | str]:
+def build_policies(
+    entries: list[Entry], env: dict[str, Any], task: str = ""
+) -> dict[str, dict[int, Any] | str]:
     """Every entry's policies (group -> policy) on the nominal env of ``env``, or the reason it
-    cannot act there (the error its constructor raised)."""
+    cannot act there (the error its constructor raised; for a learner :data:`LEFT_OUT` of
+    ``task``, the reason it says)."""
     kwargs = dict(env)
     nominal = bench_env(kwargs.pop("disturbance"), kwargs)
     out: dict[str, dict[int, Any] | str] = {}
@@ -92,6 +104,10 @@ def build_policies(entries: list[Entry], env: dict[str, Any]) -> dict[str, dict[
             out[e.key] = {0: e.build}
             continue
         groups = e.build if e.kind == "rl" else [(0, e.build)]
+        left_out = LEFT_OUT.get(e.key.removesuffix("_shield"), {}).get(task)
+        if e.kind == "rl" and left_out:
+            out[e.key] = left_out
+            continue
         try:
             out[e.key] = {g: build(nominal) for g, build in groups}
         except (ValidationError, DesignError) as exc:
@@ -182,9 +198,16 @@ def score_episodes(
 
 
 def evaluate_suite(
-    entries: list[Entry], episodes: dict[str, int], progress: bool
+    entries: list[Entry],
+    episodes: dict[str, int],
+    progress: bool,
+    ckpt_root: Path | None = None,
+    seeds: int = 0,
 ) -> dict[str, Any]:
-    """``run_task`` for every task (policies built once per layout)."""
+    """``run_task`` for every task (policies built once per layout). With ``ckpt_root``, the
+    RL rows of a task read its own checkpoints ``ckpt_root/<task>/`` where they exist
+    (:func:`baselines.entries.task_entries`); each task's result says which folder each RL
+    row read (``"checkpoints"``)."""
     from tqdm.auto import tqdm
 
     built: dict[tuple, dict[str, Any]] = {}
@@ -194,10 +217,18 @@ def evaluate_suite(
     )
     with tqdm(total=n_runs, desc="suite episodes", disable=not progress) as bar:
         for t in S.tasks():
-            key = layout_key(t.env)
+            env = configs.resolve(t.env)
+            own: dict[str, str] = {}
+            if ckpt_root is not None:
+                task_ents, own = task_entries(entries, ckpt_root, seeds, t.name, env)
+            else:
+                task_ents = entries
+            mine = any(v != str(ckpt_root) for v in own.values())
+            key = (*layout_key(t.env), t.name if mine else "")
             if key not in built:
-                built[key] = build_policies(entries, configs.resolve(t.env))
-            results[t.name] = run_task(t, entries, built[key], episodes[t.name], bar)
+                built[key] = build_policies(task_ents, env, t.name)
+            results[t.name] = run_task(t, task_ents, built[key], episodes[t.name], bar)
+            results[t.name]["checkpoints"] = own
             skipped = sum(len(e.build) if e.kind == "rl" else 1 for e in entries)
             skipped -= sum(len(v) for v in built[key].values() if isinstance(v, dict))
             bar.update(skipped * episodes[t.name])
@@ -537,8 +568,21 @@ def markdown(
     agg: list[dict[str, Any]],
     episodes: dict[str, int],
     reps: int,
+    own: dict[str, str] | None = None,
 ) -> str:
+    """suite.md; ``own`` maps each task whose RL rows read checkpoints trained on it to that
+    folder."""
     oracle = any(r.get("oracle") for r in rows)
+    trained_on = (
+        "; on "
+        + ", ".join(own)
+        + " from checkpoints trained on that task (`"
+        + "`, `".join(own.values())
+        + "`; `python -m train.tasks`: the same learners and "
+        "settings on the task's env config, what it observes included)"
+        if own
+        else ""
+    )
     gap = (
         "Share of the gap closed, (J_anchor − J) / (J_anchor − J_oracle) per episode (0 the "
         "anchor, 1 the oracle), where the task has an oracle row."
@@ -551,7 +595,7 @@ def markdown(
         "",
         f"Every policy of the benchmark on the {len(S.tasks())} tasks of `{S.SUITE}` "
         "(`posc_env.evaluation.suite`); RL rows from the checkpoints in "
-        f"`{args.checkpoints or SHIPPED}`, {args.train_seeds} training seeds each. "
+        f"`{args.checkpoints or SHIPPED}`{trained_on}, {args.train_seeds} training seeds each. "
         "Score of an episode: the cost ratio J_anchor / J, J = ∫‖e‖² dt summed over agents "
         "and J_anchor the anchor's on the same episode (same seed, same plants): 1 is the "
         "anchor, above 1 beats it (2: half its cost), 0.5 costs twice as much. The anchor is "
@@ -611,7 +655,7 @@ def run(args: Any, quick: bool) -> dict[str, Any]:
         entries.append(oracle_entry())
     episodes = {t.name: args.episodes or t.n_episodes(quick) for t in S.tasks()}
     reps = args.bootstrap
-    results = evaluate_suite(entries, episodes, args.progress_bar)
+    results = evaluate_suite(entries, episodes, args.progress_bar, ckpt_root, args.train_seeds)
     t_eval = time.perf_counter() - t0
     rows = per_task_rows(entries, results, reps, args.ci_seed)
     agg = aggregate_rows(entries, results, reps, args.ci_seed)
@@ -619,7 +663,12 @@ def run(args: Any, quick: bool) -> dict[str, Any]:
     if args.plots:
         plot_profiles(entries, results, inside(out, "performance_profiles.png"), reps, args.ci_seed)
         plot_costs(entries, rows, inside(out, "suite_costs.png"))
-    md = markdown(args, entries, rows, agg, episodes, reps)
+    own = {
+        t.name: sorted(set(results[t.name]["checkpoints"].values()) - {str(ckpt_root)})[0]
+        for t in S.tasks()
+        if set(results[t.name]["checkpoints"].values()) - {str(ckpt_root)}
+    }
+    md = markdown(args, entries, rows, agg, episodes, reps, own)
     atomic_write_text(inside(out, "suite.md"), md + "".join(f"\nNote: {n}\n" for n in notes))
     write_csv(rows, inside(out, "suite.csv"))
     recorded = {k: v for k, v in asdict(args).items() if k not in MACHINE_ARGS}
@@ -635,6 +684,7 @@ def run(args: Any, quick: bool) -> dict[str, Any]:
                 "seeds": t.seeds(episodes=episodes[t.name]),
                 "anchor": results[t.name]["anchor"],
                 "oracle": results[t.name]["oracle"],
+                "checkpoints": results[t.name].get("checkpoints", {}),
             }
             for t in S.tasks()
         ],

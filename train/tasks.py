@@ -35,14 +35,6 @@ PROG = "python -m train.tasks"
 OWN_LAYOUT = ("paper-output", "random-32", "random-128")
 #: Where the runs go unless ``--save-root`` says otherwise (``runs/`` is not tracked by git).
 DEFAULT_ROOT = "runs/tasks"
-#: Learners left out of tasks, with the reason (see the module docstring).
-NOT_ON: dict[str, dict[str, str]] = {
-    "ppo_ind": {
-        t: "independent learners are one SB3 model per agent; on the random scenarios that is "
-        f"{t.split('-')[1]} models in every step and in the checkpoint"
-        for t in ("random-32", "random-128")
-    },
-}
 
 
 @dataclass
@@ -62,8 +54,11 @@ class Args:
 
 
 def applies(key: str, task: str) -> str | None:
-    """Why learner ``key`` is left out of ``task`` (:data:`NOT_ON`), or None."""
-    return NOT_ON.get(key, {}).get(task)
+    """Why learner ``key`` is left out of ``task`` (:data:`baselines.entries.LEFT_OUT`), or
+    None."""
+    from baselines.entries import LEFT_OUT
+
+    return LEFT_OUT.get(key, {}).get(task)
 
 
 def task_arguments(task: str) -> list[str]:

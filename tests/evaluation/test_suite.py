@@ -264,9 +264,23 @@ def test_suite_quick_end_to_end(tmp_path, monkeypatch):
     rows = {(r["task"], r["policy"]): r for r in data["per_task"]}
     assert rows[("paper-d0", "ppo")]["status"] == "ok"
     assert rows[("paper-terminate", "sac")]["status"] == "ok"
+    # Every learner has a row on every task: the bench-v0 checkpoints where the layout is
+    # theirs, each task's own (checkpoints/<task>/, train.tasks) elsewhere; independent PPO
+    # is left out of the random scenarios, with the reason.
+    learners = [k for k, v in data["policies"].items() if k.split("_")[0] in
+                {"ppo", "sac", "mappo", "ippo", "residual"}]  # fmt: skip
+    assert {"ppo", "ppo_lag", "sac", "mappo", "ippo", "residual", "ppo_ind"} <= set(learners)
+    for (task, key), row in rows.items():
+        if key not in learners:
+            continue
+        if key == "ppo_ind" and task.startswith("random"):
+            assert row["status"] == "n/a" and "one SB3 model per agent" in row["reason"]
+        else:
+            assert row["status"] == "ok", (task, key, row.get("reason"))
+    tasks = {t["name"]: t for t in data["tasks"]}
     for task in ("paper-output", "random-32", "random-128"):
-        assert rows[(task, "ppo")]["status"] == "n/a"
-        assert "observation layout" in rows[(task, "ppo")]["reason"]
+        assert tasks[task]["checkpoints"]["ppo"] == str(ROOT / "checkpoints" / task)
+    assert tasks["paper-d0"]["checkpoints"]["ppo"] == str(ROOT / "checkpoints")
     assert rows[("paper-output", "reference_state_designed")]["status"] == "n/a"
     agg = {(r["task_set"], r["policy"]): r for r in data["aggregate"]}
     assert agg[("all 9 tasks", "anchor")]["iqm"] == 1.0
