@@ -366,8 +366,10 @@ def test_shipped_checkpoints_load_pickle_free(monkeypatch):
     from posc_env.rl import marl
     from posc_env.rl.residual import load_residual
 
-    folders = sorted(Path("checkpoints").iterdir())
+    # bench-v0's checkpoints/<key>_s<seed> and each task's own checkpoints/<task>/<key>_s<seed>
+    folders = sorted(f.parent for f in Path("checkpoints").glob("**/config.json"))
     assert {d.name.rsplit("_s", 1)[0] for d in folders} >= {"ppo", "sac", "mappo", "ippo"}
+    assert {d.parent.name for d in folders} >= {"checkpoints", "paper-output", "random-128"}
     for d in folders:
         cfg = json.loads((d / "config.json").read_text())
         if cfg["algo"] in ("mappo", "ippo"):  # TorchRL's networks: weights.npz, no pickle
@@ -377,7 +379,7 @@ def test_shipped_checkpoints_load_pickle_free(monkeypatch):
             assert load_residual(d).residual is not None
             continue
         pol = sb3.load_checkpoint(d)
-        if cfg["normalize"]:
+        if cfg["normalize"] and d.parent.name == "checkpoints":  # bench-v0's observations
             assert pol.normalizer is not None and pol.normalizer.obs_dim == 16
 
 

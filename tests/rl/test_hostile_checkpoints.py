@@ -613,7 +613,9 @@ def test_a_checkpoint_without_a_scenario_record_warns_and_a_malformed_one_is_ref
 
 @pytest.mark.slow
 def test_every_shipped_checkpoint_records_its_scenario():
-    for cfg_file in sorted(SHIPPED.glob("*/config.json")):
+    files = sorted(SHIPPED.glob("**/config.json"))  # bench-v0's and each task's own
+    assert len(files) > 21 and any(f.parent.parent.name == "random-32" for f in files)
+    for cfg_file in files:
         cfg = json.loads(cfg_file.read_text())
         env = posc_env.parallel_env(**checkpoint.env_arguments(cfg["env"]))
         assert cfg["scenario"] == checkpoint.scenario_record(env.scenario), cfg_file
