@@ -94,6 +94,8 @@ from baselines.report import (
     MACHINE_ARGS,
     RESULTS_DIR,
     check_outputs,
+    checkpoint_records,
+    checkpoint_table,
     fmt_csv,
     loadavg,
     write_blocks,
@@ -590,15 +592,9 @@ def run(args: Args) -> dict[str, Any]:
                 ckpt_root, args.train_seeds, rows, inside(out, "learning_curves.png"), n_agents
             )
             plot_trajectories(entries, args.eval_seed, inside(out, "trajectories.png"), env)
-        checkpoints = {}
-        for learner in LEARNERS:
-            for s in range(args.train_seeds):
-                name = f"{learner.key}_s{s}"
-                cfg = read_json(ckpt_root / name / "config.json")
-                checkpoints[name] = {
-                    k: cfg.get(k)
-                    for k in ("command", "git", "total_timesteps", "wall_time_s", "fps")
-                }
+        checkpoints = checkpoint_records(
+            ckpt_root, [f"{lr.key}_s{s}" for lr in LEARNERS for s in range(args.train_seeds)]
+        )
     tables = markdown_tables(rows, gamma)
     write_csv(rows + [r for rr in robust_rows.values() for r in rr], inside(out, "benchmark.csv"))
     md = [
@@ -633,19 +629,7 @@ def run(args: Args) -> dict[str, Any]:
         "",
         per_seed_table(rows),
     ]
-    md += [
-        "#### Checkpoints",
-        "",
-        "| checkpoint | command | agent-steps | wall time [s] | steps/s | commit |",
-        "|---|---|---:|---:|---:|---|",
-    ]
-    for name, c in checkpoints.items():
-        git = c.get("git") or {}
-        commit = (git.get("commit") or "?")[:10] + (" (dirty)" if git.get("dirty") else "")
-        md.append(
-            f"| {name} | `{c.get('command')}` | {c.get('total_timesteps')} | "
-            f"{c.get('wall_time_s')} | {c.get('fps')} | {commit} |"
-        )
+    md += ["#### Checkpoints", "", *checkpoint_table(checkpoints)]
     md += [
         "",
         "### Robustness: perturbed plants",

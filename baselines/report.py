@@ -709,3 +709,33 @@ def check_outputs(args: Any) -> None:
 
 if __name__ == "__main__":
     main()
+
+
+def checkpoint_records(root: Path, names: Sequence[str]) -> dict[str, dict[str, Any]]:
+    """How each checkpoint ``root/<name>`` was trained, from its config.json: command, git
+    record, agent-steps, wall time and steps per second."""
+    from posc_env.rl.checkpoint import read_json
+
+    out = {}
+    for name in names:
+        cfg = read_json(root / name / "config.json")
+        out[name] = {
+            k: cfg.get(k) for k in ("command", "git", "total_timesteps", "wall_time_s", "fps")
+        }
+    return out
+
+
+def checkpoint_table(checkpoints: Mapping[str, Mapping[str, Any]]) -> list[str]:
+    """The markdown lines of a table of :func:`checkpoint_records`."""
+    md = [
+        "| checkpoint | command | agent-steps | wall time [s] | steps/s | commit |",
+        "|---|---|---:|---:|---:|---|",
+    ]
+    for name, c in checkpoints.items():
+        git = c.get("git") or {}
+        commit = (git.get("commit") or "?")[:10] + (" (dirty)" if git.get("dirty") else "")
+        md.append(
+            f"| {name} | `{c.get('command')}` | {c.get('total_timesteps')} | "
+            f"{c.get('wall_time_s')} | {c.get('fps')} | {commit} |"
+        )
+    return md

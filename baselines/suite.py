@@ -56,6 +56,8 @@ from baselines.report import (  # noqa: F401 (aggregate_table, NO_ORACLE: this m
     NO_ORACLE,
     aggregate_table,
     check_outputs,
+    checkpoint_records,
+    checkpoint_table,
     ci_cell,
     fmt_csv,
     gap_cell,
@@ -637,6 +639,16 @@ def markdown(
     ]
     for t in S.tasks():
         md += [f"### {t.name}: {t.description}", "", task_table(rows, t.name, oracle)]
+    for task, folder in (own or {}).items():
+        names = sorted(p.parent.name for p in Path(folder).glob("*/config.json"))
+        md += [
+            f"### Checkpoints trained on {task}",
+            "",
+            f"`{folder}/`, by `python -m train.tasks --task {task}` (each run's own command):",
+            "",
+            *checkpoint_table(checkpoint_records(Path(folder), names)),
+            "",
+        ]
     return "\n".join(md)
 
 
