@@ -437,7 +437,7 @@ class ReferencePolicy:
         if self.feedback == "state":
             u = self._K1 @ own + self._K2 @ w
             return self._split(self._clip(u)), None
-        if state is None or _starts(episode_start):
+        if state is None or episode_starts(episode_start):
             xi = np.zeros(self._n_xi)
         else:
             xi = np.asarray(state, dtype=float)
@@ -519,7 +519,9 @@ def _check_observation(env: Any, feedback: str | None) -> None:
         )
 
 
-def _starts(episode_start: Any) -> bool:
+def episode_starts(episode_start: Any) -> bool:
+    """Whether an SB3-style ``episode_start`` (None, a bool, an array of them or a dict by
+    agent) marks the start of an episode: any true entry."""
     if episode_start is None:
         return False
     if isinstance(episode_start, dict):

@@ -41,6 +41,7 @@ import numpy as np
 from pettingzoo.utils.wrappers import BaseParallelWrapper
 
 from posc_env.errors import ValidationError
+from posc_env.policies.reference import episode_starts
 from posc_env.rl.actions import check_parallel_env
 from posc_env.safety import PositivityShield
 from posc_env.validation import Array
@@ -216,6 +217,8 @@ class ResidualPolicy:
         episode_start: Any = None,
         deterministic: bool = False,
     ) -> tuple[dict[str, Array], Any]:
+        if episode_starts(episode_start):  # the output reference's observer starts afresh
+            self.controller.reset()
         corr, _ = self.residual.predict(observation, deterministic=deterministic)
         return self.controller(observation, corr), None
 

@@ -181,3 +181,17 @@ def test_output_residual_keeps_every_state_nonnegative_without_reading_it():
         for a in env.agents:
             assert np.all(infos[a]["applied_action"] >= infos[a]["reference_action"])
     assert lowest >= 0.0
+
+
+def test_output_residual_policy_restarts_its_observer_every_episode():
+    """Episode after episode, a zero correction is the output reference (whose observer
+    starts at 0 each episode); a policy that kept the last episode's observer state drifted
+    from it and drove states negative."""
+    env = posc_env.parallel_env(**OUTPUT_ENV)
+    zero = ResidualPolicy(_Fixed(0.0), ResidualController(env))
+    ref = ReferencePolicy(env, gains=reference_design(env), feedback="output")
+    for seed in (3, 4, 5):
+        a = posc_env.rollout(env, zero, seed=seed)
+        b = posc_env.rollout(env, ref, seed=seed)
+        np.testing.assert_allclose(a.u, b.u, rtol=0, atol=1e-12)
+        assert a.x.min() >= 0.0
