@@ -96,6 +96,7 @@ ANCHOR = "reference_state_sampled"
 #: The learners the prose speaks of, in order (key, short name).
 LEARNER_NAMES = (
     ("ppo", "PPO"),
+    ("ppo_lag", "PPO-Lagrangian"),
     ("residual", "the residual learner"),
     ("mappo", "MAPPO"),
     ("ippo", "IPPO"),
@@ -287,7 +288,7 @@ def shield_cost(benchmark: Mapping[str, Any]) -> str:
             f"shield it has {_viol(sh)} (d = |sin|: {_pct(rawd['viol_pct'])} → "
             f"{_pct(shd['viol_pct'])}). The shield acts on {st['active']:.2g} % of its "
             f"agent-steps (d = 0), with a mean shift of {st['shift']:.2g} (max {st['max']:.3g}), "
-            f"and its mean ∫‖e‖² dt moves by {change:+.2g} % ({_num(raw['ise'])} → "
+            f"and its mean ∫‖e‖² dt moves by {change:+.3g} % ({_num(raw['ise'])} → "
             f"{_num(sh['ise'])})."
         )
     out.append(
@@ -469,6 +470,43 @@ def oracle_prices(suite: Mapping[str, Any]) -> str:
     return out
 
 
+def suite_summary(suite: Mapping[str, Any]) -> str:
+    """The README's table of the suite, one row per task (``suite.json``): the anchor's and
+    the oracle's J (IQM), the price J_anchor / J_oracle, and the best learner of the task (the
+    highest IQM cost ratio among the RL rows, shielded ones included; the safe ratio where a
+    violation ends the episode) with its J, cost ratio and share of the gap closed."""
+    per = {(r["task"], r["policy"]): r for r in suite["per_task"]}
+    learners = {k for k, _ in LEARNER_NAMES}
+    lines = [
+        "| task | anchor J | oracle J | price J_anchor / J_oracle | best learner | its J | "
+        "cost ratio J_anchor / J | gap closed |",
+        "|---|---:|---:|---:|---|---:|---:|---:|",
+    ]
+    for t in suite["tasks"]:
+        name = t["name"]
+        a = per[(name, t["anchor"])]
+        o = per.get((name, t.get("oracle") or ""))
+        field = (
+            "safe_ratio_iqm" if t.get("env", {}).get("positivity") == "terminate" else "ratio_iqm"
+        )
+        rows = [
+            r
+            for (n, k), r in per.items()
+            if n == name and k.removesuffix("_shield") in learners and r["status"] == "ok"
+        ]
+        best = max(rows, key=lambda r: r[field], default=None)
+        cells = [name, _num(a["J_iqm"])]
+        cells += [_num(o["J_iqm"]), f"{a['J_iqm'] / o['J_iqm']:.3g}"] if o else ["–", "–"]
+        if best is None:
+            cells += ["none", "–", "–", "–"]
+        else:
+            gap = _gap_text(best) if "gap_closed_iqm" in best else "–"
+            safe = " (safe)" if field == "safe_ratio_iqm" else ""
+            cells += [best["label"], _num(best["J_iqm"]), f"{best[field]:.3g}{safe}", gap]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def suite_timing(timing: Mapping[str, Any]) -> str:
     """docs/suite.md's sentence on how long the committed suite run took
     (``suite_timing.json``)."""
@@ -571,6 +609,7 @@ def _benchmark_results(res: Results) -> str:
 BLOCKS: tuple[Block, ...] = (
     Block("README.md", "summary", lambda r: summary_table(r.benchmark)),
     Block("README.md", "conclusions", lambda r: readme_conclusions(r.benchmark, r.suite)),
+    Block("README.md", "suite-summary", lambda r: suite_summary(r.suite)),
     Block("docs/benchmark.md", "results", _benchmark_results),
     Block("docs/benchmark.md", "rl-reach", lambda r: rl_reach(r.benchmark)),
     Block("docs/benchmark.md", "reference-guarantees", lambda r: reference_guarantees(r.benchmark)),
