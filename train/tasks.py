@@ -15,6 +15,14 @@ own tuned settings, one run per seed, each by the learner's script (``python -m 
 records its command, the git commit and its wall time; the suite
 (:func:`baselines.suite.task_checkpoints`) loads ``checkpoints/<task>/`` where it exists.
 
+The tuned settings were tuned on the paper's 8 agents. On a scenario of N agents a run keeps
+them *per agent-sample* (:func:`scaled_arguments`): SB3's PPO already does (its rollout and
+minibatches count agent-steps); SAC's ``--gradient-steps`` grows by N / 8, so that it makes the
+same number of updates per agent-sample (2 per vector step of 16 slots on the paper); TorchRL's
+MAPPO and IPPO count copies and minibatches in env-steps of all agents, so ``--num-envs`` and
+``--minibatch-size`` shrink by 8 / N, keeping each batch at 16,384 agent-steps and each
+minibatch at 4,096 (48 batches, 40 updates per batch, as on the paper).
+
 A learner that has no meaning on a task is left out there (:func:`applies`, with the reason):
 independent PPO on the random scenarios would be one SB3 model per agent (32 or 128 models in
 every step and in the checkpoint).
@@ -59,6 +67,26 @@ def applies(key: str, task: str) -> str | None:
     from baselines.entries import LEFT_OUT
 
     return LEFT_OUT.get(key, {}).get(task)
+
+
+def scaled_arguments(script: str, n_agents: int) -> list[str]:
+    """The options of ``python -m <script>`` that keep its tuned settings per agent-sample on
+    a scenario of ``n_agents`` agents (the tuning's 8; module docstring); none on 8 agents."""
+    if n_agents == 8:
+        return []
+    r = n_agents / 8
+    if script == "train.sac":
+        from train import sac
+
+        return ["--gradient-steps", str(max(1, round(sac.Args.gradient_steps * r)))]
+    if script == "train.mappo":
+        from train import mappo
+
+        return [
+            "--num-envs", str(max(1, round(mappo.Args.num_envs / r))),
+            "--minibatch-size", str(max(1, round(mappo.Args.minibatch_size / r))),
+        ]  # fmt: skip
+    return []
 
 
 def task_arguments(task: str) -> list[str]:
@@ -122,6 +150,10 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     args = cli.parse_args(Args, argv, __doc__.split("\n")[0], prog=PROG, checks=checks)
     cli.check_writable(args.save_root, "--save-root")
     extra = task_arguments(args.task)
+    import posc_env
+    from posc_env.envs import configs
+
+    n_agents = len(posc_env.parallel_env(**configs.resolve(S.task(args.task).env)).possible_agents)
     todo = runs(args)
     repo = Path(__file__).resolve().parents[1]
     walls: dict[str, float] = {}
@@ -130,7 +162,8 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         def one(run: tuple[Any, int, Path]) -> tuple[str, float]:
             learner, s, folder = run
             cmd = [sys.executable, "-m", learner.script, "--seed", str(s), *learner.args]
-            cmd += [*extra, "--save-dir", str(folder), "--progress-bar", "false"]
+            cmd += [*extra, *scaled_arguments(learner.script, n_agents)]
+            cmd += ["--save-dir", str(folder), "--progress-bar", "false"]
             done = kids.run(cmd, cwd=repo, capture=True)
             if done.returncode != 0:
                 tail = (done.stderr or "").strip().splitlines()[-1:]

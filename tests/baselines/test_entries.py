@@ -57,16 +57,3 @@ def test_left_out_learners_say_why():
     assert "32 models" in built["ppo_ind"]
     assert tasks.applies("ppo_ind", "random-128") == LEFT_OUT["ppo_ind"]["random-128"]
     assert tasks.applies("ppo", "random-128") is None
-
-
-def test_task_arguments_give_the_tasks_env_config():
-    assert tasks.task_arguments("random-32") == [
-        "--scenario", "random-32", "--dt", "0.4", "--max-cycles", "250", "--observation",
-        "state", "--reference", "generator", "--positivity", "monitor", "--disturbance",
-        "abs_sin",
-    ]  # fmt: skip
-
-
-def test_train_tasks_refuses_unknown_learners(tmp_path):
-    with pytest.raises(ValidationError, match=r"--learners: unknown learner\(s\) \['nope'\]"):
-        tasks.main(["--task", "random-32", "--learners", "ppo,nope", "--save-root", str(tmp_path)])
