@@ -8,9 +8,14 @@ The policies are the benchmark's (:func:`baselines.entries.all_entries`: zero in
 the reference controller's variants, PPO and SAC from the shipped checkpoints, with and without
 the positivity shield), each built once per layout (scenario, observation, reference, dt) on the
 nominal plants and run on every task of that layout, as the benchmark's robustness section
-does. A policy that cannot be built for a task is "n/a" there, with the reason: a state-feedback
-controller on a task that observes outputs, the published gains on a random scenario, a
-checkpoint whose observation layout is not the task's (``load_checkpoint`` refuses it).
+does. The RL rows of a task whose observation layout is not bench-v0's read the checkpoints
+trained on that task, ``checkpoints/<task>/<key>_s<seed>`` (``python -m train.tasks``; on the
+task's own env config and disturbance, where bench-v0's train on d = 0 and d = |sin| mixed),
+where they exist (:func:`baselines.entries.task_entries`). A policy that cannot be built for a
+task is "n/a" there, with the reason: a state-feedback controller on a task that observes
+outputs, the published gains on a random scenario, a checkpoint whose observation layout is not
+the task's (``load_checkpoint`` refuses it), a learner left out of the task
+(:data:`baselines.entries.LEFT_OUT`).
 
 Scores (:mod:`posc_env.evaluation.suite`): the cost ratio ``J_anchor / J`` per episode, primary,
 with IQM and stratified-bootstrap intervals; the zero-input-normalised score beside it; and,
