@@ -13,7 +13,7 @@ env config (``suite-v0/<task>``: its scenario, observation, disturbance ...) wit
 own tuned settings, one run per seed, each by the learner's script (``python -m train.ppo``
 ...) as a child process, into ``<save-root>/<task>/<key>_s<seed>``. Every run's config.json
 records its command, the git commit and its wall time; the suite
-(:func:`baselines.suite.task_checkpoints`) loads ``checkpoints/<task>/`` where it exists.
+(:func:`baselines.entries.task_entries`) loads ``checkpoints/<task>/`` where it exists.
 
 The tuned settings were tuned on the paper's 8 agents. On a scenario of N agents a run keeps
 them *per agent-sample* (:func:`scaled_arguments`): SB3's PPO already does (its rollout and
