@@ -5,7 +5,8 @@ Zero input and local consensus (:mod:`posc_env.policies`), the reference control
 published and sampled gains) and the RL rows of :data:`LEARNERS` from their checkpoints, each
 also inside the positivity shield where the learner asks for it. ``python -m baselines.compare``
 (the benchmark) and :mod:`baselines.suite` (the task suite) evaluate the same
-:func:`all_entries`.
+:func:`all_entries`; on a suite task with checkpoints of its own (``checkpoints/<task>/``,
+``python -m train.tasks``) :func:`task_entries` points the RL rows at those.
 """
 
 from __future__ import annotations
