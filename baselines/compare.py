@@ -76,6 +76,7 @@ from baselines.entries import (  # noqa: F401
     env_config,
     reference_entries,
     rl_entries,
+    run_training,
     same_env,
     sampled_design,
 )
@@ -101,10 +102,8 @@ from baselines.report import (
     write_blocks,
 )
 from posc_env.envs import configs
-from posc_env.errors import ValidationError
 from posc_env.evaluation import metrics
 from posc_env.files import atomic_write, atomic_write_text, inside
-from posc_env.rl.checkpoint import read_json
 from scripts import cli
 
 PROG = "python -m baselines.compare"
@@ -239,21 +238,13 @@ def train_all(
     for learner in LEARNERS:
         for s in range(seeds):
             folder = inside(root, f"{learner.key}_s{s}")
-            cmd = [sys.executable, "-m", learner.script, "--seed", str(s), *learner.args]
+            cmd = learner.command(s)
             spec = scenario if scenario == "paper" else str(Path(scenario).resolve())
             cmd += ["--save-dir", str(folder), "--scenario", spec]
             cmd += ["--progress-bar", str(progress and not quick).lower()]
             if quick:
                 cmd += [*learner.quick, "--tensorboard", "false"]
-            done = kids.run(cmd, cwd=REPO, capture=quick)
-            if done.returncode != 0:
-                tail = (done.stderr or "").strip().splitlines()[-1:] if quick else []
-                raise ValidationError(
-                    f"training failed ({' '.join(cmd[1:])}): exit {done.returncode}"
-                    + (f": {tail[0]}" if tail else "")
-                )
-            cfg = read_json(folder / "config.json")
-            walls[f"{learner.key}_s{s}"] = cfg["wall_time_s"]
+            walls[f"{learner.key}_s{s}"] = run_training(kids, cmd, folder, REPO, capture=quick)
     return walls
 
 

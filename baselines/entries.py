@@ -74,6 +74,28 @@ class Learner:
         module, _, fn = self.load.partition(":")
         return getattr(importlib.import_module(module), fn)
 
+    def command(self, seed: int) -> list[str]:
+        """``python -m <script> --seed <seed> <args>`` (this interpreter), the start of every
+        training run of this learner."""
+        import sys
+
+        return [sys.executable, "-m", self.script, "--seed", str(seed), *self.args]
+
+
+def run_training(kids: Any, cmd: list[str], folder: Path, cwd: Path, capture: bool) -> float:
+    """Run the training command ``cmd`` (writing ``folder``) as a child of ``kids`` (a
+    :class:`scripts.cli.Children`) from ``cwd``; its wall time from ``folder/config.json``. A
+    failed run raises one line naming the command and its exit status (and, with ``capture``,
+    the last line of its stderr)."""
+    done = kids.run(cmd, cwd=cwd, capture=capture)
+    if done.returncode != 0:
+        tail = (done.stderr or "").strip().splitlines()[-1:] if capture else []
+        raise ValidationError(
+            f"training failed ({' '.join(cmd[1:])}): exit {done.returncode}"
+            + (f": {tail[0]}" if tail else "")
+        )
+    return float(read_json(folder / "config.json")["wall_time_s"])
+
 
 #: train.mappo's tiny budget for --quick: 2 batches of 4 copies x 8 steps (512 agent-steps).
 MARL_QUICK = ("--total-timesteps", "512", "--num-envs", "4", "--rollout-steps", "8",
@@ -240,6 +262,12 @@ def task_entries(
             where[e.key] = str(ckpt_root)
         out.append(e)
     return out, where
+
+
+def own_folder(where: dict[str, str], ckpt_root: Path) -> str | None:
+    """The task's own checkpoint folder among the folders :func:`task_entries` says its RL
+    rows read, or None when they all read ``ckpt_root`` (bench-v0's)."""
+    return next((v for v in where.values() if v != str(ckpt_root)), None)
 
 
 #: Learners that have no row on a task, by learner key and task, with the reason (the suite's

@@ -53,6 +53,7 @@ from baselines.entries import (
     all_entries,
     env_config,
     oracle_entry,
+    own_folder,
     task_entries,
 )
 from baselines.evaluate import bench_env, run_episode, shielded
@@ -230,7 +231,7 @@ def evaluate_suite(
                 task_ents, own = task_entries(entries, ckpt_root, seeds, t.name, env)
             else:
                 task_ents = entries
-            mine = any(v != str(ckpt_root) for v in own.values())
+            mine = own_folder(own, ckpt_root) if ckpt_root is not None else None
             key = (*layout_key(t.env), t.name if mine else "")
             if key not in built:
                 built[key] = build_policies(task_ents, env, t.name)
@@ -680,11 +681,8 @@ def run(args: Any, quick: bool) -> dict[str, Any]:
     if args.plots:
         plot_profiles(entries, results, inside(out, "performance_profiles.png"), reps, args.ci_seed)
         plot_costs(entries, rows, inside(out, "suite_costs.png"))
-    own = {
-        t.name: sorted(set(results[t.name]["checkpoints"].values()) - {str(ckpt_root)})[0]
-        for t in S.tasks()
-        if set(results[t.name]["checkpoints"].values()) - {str(ckpt_root)}
-    }
+    folders = {t.name: own_folder(results[t.name]["checkpoints"], ckpt_root) for t in S.tasks()}
+    own = {task: folder for task, folder in folders.items() if folder}
     md = markdown(args, entries, rows, agg, episodes, reps, own)
     atomic_write_text(inside(out, "suite.md"), md + "".join(f"\nNote: {n}\n" for n in notes))
     write_csv(rows, inside(out, "suite.csv"))

@@ -5,15 +5,16 @@
     python -m train.tasks --task random-128 --save-root checkpoints  # replace the shipped ones
     python -m train.tasks --task paper-output --learners ppo,sac --seeds 1
 
-The shipped checkpoints ``checkpoints/<key>_s<seed>`` are trained on ``bench-v0`` (the paper's
-8 agents, state observations); three tasks of ``posc-suite-v0`` have another observation layout
-(:data:`OWN_LAYOUT`: output observations, 32 and 128 random agents), where those networks do not
-apply. This script trains each learner of :data:`baselines.entries.LEARNERS` on such a task's
-env config (``suite-v0/<task>``: its scenario, observation, disturbance ...) with the learner's
-own tuned settings, one run per seed, each by the learner's script (``python -m train.ppo``
-...) as a child process, into ``<save-root>/<task>/<key>_s<seed>``. Every run's config.json
-records its command, the git commit and its wall time; the suite
-(:func:`baselines.entries.task_entries`) loads ``checkpoints/<task>/`` where it exists.
+The shipped checkpoints ``checkpoints/<key>_s<seed>`` are trained on ``bench-v0`` (the paper's 8
+agents, state observations); three tasks of ``posc-suite-v0`` have another observation layout
+(paper-output, random-32 and random-128: output observations, 32 and 128 random agents), where
+those networks do not apply. This script trains each learner of
+:data:`baselines.entries.LEARNERS` on such a task's env config (``suite-v0/<task>``: its
+scenario, observation, disturbance ...) with the learner's own tuned settings, one run per seed,
+each by the learner's script (``python -m train.ppo`` ...) as a child process, into
+``<save-root>/<task>/<key>_s<seed>``. Every run's config.json records its command, the git
+commit and its wall time; the suite (:func:`baselines.entries.task_entries`) loads
+``checkpoints/<task>/`` where it exists.
 
 The tuned settings were tuned on the paper's 8 agents. On a scenario of N agents a run keeps
 them *per agent-sample* (:func:`scaled_arguments`): SB3's PPO already does (its rollout and
@@ -39,8 +40,6 @@ from typing import Any
 from scripts import cli
 
 PROG = "python -m train.tasks"
-#: The suite tasks whose observation layout is not bench-v0's (the shipped checkpoints' one).
-OWN_LAYOUT = ("paper-output", "random-32", "random-128")
 #: Where the runs go unless ``--save-root`` says otherwise (``runs/`` is not tracked by git).
 DEFAULT_ROOT = "runs/tasks"
 
@@ -48,7 +47,8 @@ DEFAULT_ROOT = "runs/tasks"
 @dataclass
 class Args:
     task: str = "paper-output"
-    """the suite task whose env config the learners train on (one of OWN_LAYOUT, or any task)"""
+    """the suite task whose env config the learners train on (paper-output, random-32,
+    random-128, or any task)"""
     learners: str = "all"
     """comma-separated learner keys of baselines.entries.LEARNERS, or 'all'"""
     seeds: int = 3
@@ -138,8 +138,8 @@ def runs(args: Args) -> list[tuple[Any, int, Path]]:
 
 
 def main(argv: list[str] | None = None) -> dict[str, float]:
+    from baselines.entries import run_training
     from posc_env.evaluation import suite as S
-    from posc_env.rl.checkpoint import read_json
 
     argv = sys.argv[1:] if argv is None else argv
     checks = {
@@ -161,17 +161,9 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
 
         def one(run: tuple[Any, int, Path]) -> tuple[str, float]:
             learner, s, folder = run
-            cmd = [sys.executable, "-m", learner.script, "--seed", str(s), *learner.args]
-            cmd += [*extra, *scaled_arguments(learner.script, n_agents)]
+            cmd = [*learner.command(s), *extra, *scaled_arguments(learner.script, n_agents)]
             cmd += ["--save-dir", str(folder), "--progress-bar", "false"]
-            done = kids.run(cmd, cwd=repo, capture=True)
-            if done.returncode != 0:
-                tail = (done.stderr or "").strip().splitlines()[-1:]
-                raise cli.ValidationError(
-                    f"training failed ({' '.join(cmd[1:])}): exit {done.returncode}"
-                    + (f": {tail[0]}" if tail else "")
-                )
-            wall = float(read_json(folder / "config.json")["wall_time_s"])
+            wall = run_training(kids, cmd, folder, repo, capture=True)
             print(f"{args.task} {learner.key}_s{s}: {wall:.1f} s -> {folder}", flush=True)
             return f"{learner.key}_s{s}", wall
 

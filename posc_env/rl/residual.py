@@ -94,7 +94,13 @@ class ResidualController:
             gains=design if design is not None else reference_design(base),
             feedback=self.feedback,
         )
-        self.shield = PositivityShield(base.engine, base.dt, base.action_bound)
+        #: The projection, with state feedback only (output feedback has no state to project
+        #: at: its correction is one-sided instead).
+        self.shield = (
+            PositivityShield(base.engine, base.dt, base.action_bound)
+            if self.feedback == "state"
+            else None
+        )
         self._bound = float(base.action_bound)
         self._scale = float(base.action_scale)  # the env's u = scale * a (1: v0's inputs)
         self._start = base.engine.u_start
@@ -137,6 +143,7 @@ class ResidualController:
         )
         x = self.observed_state(observations)
         u = self._scale * a.reshape(-1, 1)
+        assert self.shield is not None  # state feedback
         safe = self.shield.project(x.reshape(-1, 1), u).u[:, 0] / self._scale
         s = self._start
         return a_ref, {a: safe[s[i] : s[i + 1]] for i, a in enumerate(self.agents)}
